@@ -1,0 +1,23 @@
+"""CLI group: phevcal runs (not built yet)."""
+
+from __future__ import annotations
+
+import typer
+
+from phevcal.cli.common import handle_errors, not_built
+
+app = typer.Typer(help="Runs recorded in the tracking store. [not built yet]", no_args_is_help=True)
+
+
+@app.command("list")
+@handle_errors
+def list_():
+    """List them. [not built yet]"""
+    not_built("runs list", 3)
+
+
+@app.command("show")
+@handle_errors
+def show(ref: str):
+    """Show one. [not built yet]"""
+    not_built("runs show", 3)
