@@ -1,0 +1,116 @@
+"""A residual model for one target: estimator + feature list + history length + gating.
+
+``ResidualModel`` turns per-test arrays into windows (one-step mode, measured residual history)
+or runs free (its own past predictions replace the measured residual), and offers a batched
+``stepper`` for the plant. Free-running evaluation uses the same stepper as the plant, so the
+error reported is the error the plant will have.
+
+Gating: a fuel correction is applied only while the engine runs (``gate`` = a boolean per step,
+from the plant's own ``eng_on``), and the corrected fuel rate is clipped at zero; training uses
+only gated-on steps. Coolant corrections are not gated.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from phevcal.residual.estimators import load_estimator
+from phevcal.residual.windows import HistoryBuffer, window_inputs
+
+
+class ResidualModel:
+    def __init__(self, estimator, features: list[str], n_history: int, target: str,
+                 gated: bool = False, unit: str = ""):
+        self.estimator = estimator
+        self.features = list(features)
+        self.n_history = int(n_history)
+        self.target = target
+        self.gated = bool(gated)
+        self.unit = unit
+
+    # -- training ------------------------------------------------------------------------
+    def _windows(self, tests):
+        """tests: list of (X (T,F), y (T,), gate (T,) bool or None) -> windows, y."""
+        Ws, ys = [], []
+        for X, y, gate in tests:
+            W = window_inputs(X, np.where(gate, y, 0.0) if (self.gated and gate is not None) else y,
+                              self.n_history)
+            if self.gated and gate is not None:
+                W, yy = W[gate], y[gate]
+            else:
+                yy = y
+            Ws.append(W)
+            ys.append(yy)
+        if not Ws:
+            return np.zeros((0, self.n_history, len(self.features) + 1)), np.zeros(0)
+        return np.concatenate(Ws), np.concatenate(ys)
+
+    def fit(self, train_tests, val_tests=None):
+        W, y = self._windows(train_tests)
+        Wv, yv = self._windows(val_tests) if val_tests else (None, None)
+        self.estimator.fit(W, y, Wv, yv)
+        return self
+
+    # -- prediction ----------------------------------------------------------------------
+    def one_step(self, X, y, gate=None) -> np.ndarray:
+        """Residual prediction with the measured residual history (the paper's mode)."""
+        ysrc = np.where(gate, y, 0.0) if (self.gated and gate is not None) else y
+        W = window_inputs(X, ysrc, self.n_history)
+        out = self.estimator.predict(W)
+        if self.gated and gate is not None:
+            out = np.where(gate, out, 0.0)
+        return out
+
+    def free_run(self, X, gate=None) -> np.ndarray:
+        """Residual prediction where the model's own past predictions are the history."""
+        X = np.asarray(X, float)
+        st = self.stepper(batch=1)
+        out = np.empty(X.shape[0])
+        for t in range(X.shape[0]):
+            out[t] = st.step(X[t:t + 1], None if gate is None else np.asarray(gate[t:t + 1]))[0]
+        return out
+
+    def stepper(self, batch: int = 1) -> "ResidualStepper":
+        return ResidualStepper(self, batch)
+
+    # -- persistence ---------------------------------------------------------------------
+    def spec(self) -> dict:
+        return {"target": self.target, "family": self.estimator.family, "features": self.features,
+                "n_history": self.n_history, "gated": self.gated, "unit": self.unit}
+
+    def save(self, directory) -> list[str]:
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        files = self.estimator.save(d)
+        (d / "spec.json").write_text(json.dumps(self.spec(), indent=2))
+        return files + ["spec.json"]
+
+    @classmethod
+    def load(cls, directory) -> "ResidualModel":
+        d = Path(directory)
+        spec = json.loads((d / "spec.json").read_text())
+        est = load_estimator(d)
+        return cls(est, spec["features"], spec["n_history"], spec["target"], spec.get("gated", False),
+                   spec.get("unit", ""))
+
+
+class ResidualStepper:
+    """Free-running residual model for B plants: ``step(x (B,F), gate (B,)) -> residual (B,)``."""
+
+    def __init__(self, model: ResidualModel, batch: int):
+        self.model = model
+        self.buf = HistoryBuffer(len(model.features), model.n_history, batch)
+
+    def reset(self):
+        self.buf.reset()
+
+    def step(self, x, gate=None) -> np.ndarray:
+        W = self.buf.push(x)
+        y = self.model.estimator._predict_fast(W)
+        if self.model.gated and gate is not None:
+            y = np.where(np.asarray(gate, bool).reshape(-1), y, 0.0)
+        self.buf.record(y)
+        return y
