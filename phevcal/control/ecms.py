@@ -1,0 +1,91 @@
+"""ECMS core (paper Eq. 19-23): minimise the Hamiltonian over a battery-power grid, vectorised.
+
+Hamiltonian (our consistent form of Eq. 22/23, which disagree as printed)::
+
+    H(P_bat, lambda) = m_f(P_bat) + lambda * P_bat / (eta_ref * LHV)          [g/s]
+
+``m_f`` is the quasi-static fuel rate (g/s) of the best feasible mode at that battery power
+(``phevcal.physics.quasi_static.evaluate_candidates`` resolves the modes of Eq. (1): engine on its
+optimal operating line in series / power-split, speed fixed by the vehicle in parallel, engine off
+in EV), ``P_bat`` the battery terminal power it really delivers (W, + = discharge), ``LHV`` the
+fuel's lower heating value (J/g) and ``eta_ref`` the engine's **peak brake efficiency**
+(``veh.engine_map.peak_efficiency``). With this scaling lambda = 1 prices a joule from the battery
+at the fuel the engine would burn for it at its best point; lambda > 1 makes battery energy dearer
+(charge-sustaining pressure), lambda < 1 cheaper.
+
+Every candidate that breaks a component limit (``feasible`` from the kernel) or would take the SOC
+outside ``[soc_min, soc_max]`` in one step is excluded. One call decides a whole batch of states
+at once (arrays of shape (B,)) -- no Python loop over candidates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from phevcal.control import _vehicle as V
+from phevcal.units import GASOLINE_LHV_JPG
+
+LAMBDA_MIN = 0.5
+LAMBDA_MAX = 2.0
+_INF = np.inf
+
+
+def battery_power_grid_kw(veh, n: int = 81) -> np.ndarray:
+    """Battery-power candidates from the charge limit to the discharge limit (kW), including 0."""
+    p_min, p_max = V.p_bat_limits_kw(veh)
+    g = np.linspace(p_min, p_max, int(n))
+    return np.unique(np.append(g, 0.0))
+
+
+def hamiltonian_gps(fuel_rate_gps, p_bat_kw, lam, eta_ref: float, lhv_jpg: float = GASOLINE_LHV_JPG):
+    """H = m_f + lambda * P_bat / (eta_ref * LHV), in g/s (P_bat in kW)."""
+    return fuel_rate_gps + lam * (p_bat_kw * 1e3) / (eta_ref * lhv_jpg)
+
+
+def ecms_split(veh, speed_mps, accel_mps2, soc_frac, lam, *, p_bat_grid_kw=None, dt_s: float = 1.0,
+               candidates=None, soc_bounds=None, eta_ref=None):
+    """Best power split for each state of a batch.
+
+    Parameters: ``speed_mps``, ``accel_mps2``, ``soc_frac``, ``lam`` scalars or arrays of shape (B,).
+    ``candidates`` defaults to ``phevcal.physics.quasi_static.evaluate_candidates`` (tests may pass
+    another kernel with the same signature and outputs).
+
+    Returns a dict of arrays of shape (B,): ``p_bat_kw`` (the chosen candidate's battery power),
+    ``p_bat_req_kw`` (the grid value, what is requested from the plant), ``mode``, ``eng_power_kw``,
+    ``fuel_rate_gps``, ``soc_dot_per_s``, ``h_gps``, ``feasible`` (False where no candidate was
+    feasible: the least-bad one is returned and the plant reports the unmet demand).
+    """
+    if candidates is None:
+        from phevcal.physics.quasi_static import evaluate_candidates as candidates
+    if p_bat_grid_kw is None:
+        p_bat_grid_kw = battery_power_grid_kw(veh)
+    if eta_ref is None:
+        eta_ref = V.eta_ref(veh)
+    lo, hi = soc_bounds if soc_bounds is not None else V.soc_limits(veh)
+    v = np.atleast_1d(np.asarray(speed_mps, float))
+    a = np.atleast_1d(np.asarray(accel_mps2, float))
+    s = np.atleast_1d(np.asarray(soc_frac, float))
+    b = max(v.size, a.size, s.size)
+    v, a, s = (np.broadcast_to(x, (b,)) for x in (v, a, s))
+    lam = np.broadcast_to(np.atleast_1d(np.asarray(lam, float)), (b,))
+    grid = np.asarray(p_bat_grid_kw, float)[None, :]
+    c = candidates(veh, v[:, None], a[:, None], grid, s[:, None])
+    shape = (b, grid.shape[1])
+    fuel = np.broadcast_to(c["fuel_rate_gps"], shape)
+    pb = np.broadcast_to(c["p_bat_kw"], shape)
+    sd = np.broadcast_to(c["soc_dot_per_s"], shape)
+    feas = np.broadcast_to(c["feasible"], shape)
+    s_next = s[:, None] + sd * dt_s
+    ok = feas & ~((s_next < lo) & (sd < 0)) & ~((s_next > hi) & (sd > 0))
+    h = hamiltonian_gps(fuel, pb, lam[:, None], eta_ref)
+    h_ok = np.where(ok, h, _INF)
+    any_ok = ok.any(axis=1)
+    # fallback when nothing is feasible: the candidate with most engine power (least battery), so
+    # that the plant meets as much demand as it can and reports the rest as unmet.
+    idx = np.where(any_ok, np.argmin(h_ok, axis=1), np.argmin(np.where(feas, pb, pb + 1e9), axis=1))
+    r = np.arange(b)
+    out = {"p_bat_req_kw": grid[0, idx], "feasible": any_ok, "h_gps": h[r, idx], "index": idx}
+    for key in ("fuel_rate_gps", "p_bat_kw", "soc_dot_per_s", "mode", "eng_power_kw"):
+        arr = np.broadcast_to(c[key], shape)
+        out[key] = arr[r, idx]
+    return out

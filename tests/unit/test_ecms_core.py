@@ -1,0 +1,52 @@
+"""ECMS core: the vectorised Hamiltonian minimisation against a brute-force loop, and its physics."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from phevcal.control import analytic
+from phevcal.control.ecms import battery_power_grid_kw, ecms_split, hamiltonian_gps
+
+
+def _brute(veh, v, a, s, lam, grid):
+    best = None
+    for p in grid:
+        c = analytic.evaluate_candidates(veh, v, a, p, s)
+        sn = s + c["soc_dot_per_s"]
+        if not c["feasible"] or (sn < 0.2 and c["soc_dot_per_s"] < 0) or (sn > 0.8 and c["soc_dot_per_s"] > 0):
+            continue
+        h = hamiltonian_gps(c["fuel_rate_gps"], c["p_bat_kw"], lam, veh.engine_map.peak_efficiency)
+        if best is None or h < best[0] - 1e-12:
+            best = (h, float(c["p_bat_kw"]))
+    return best
+
+
+def test_vectorised_split_equals_brute_force():
+    veh = analytic.vehicle()
+    rng = np.random.default_rng(0)
+    b = 40
+    v = rng.uniform(0, 30, b)
+    a = rng.uniform(-2, 2, b)
+    s = rng.uniform(0.21, 0.79, b)
+    lam = rng.uniform(0.5, 2.0, b)
+    grid = battery_power_grid_kw(veh, 41)
+    out = ecms_split(veh, v, a, s, lam, p_bat_grid_kw=grid, candidates=analytic.evaluate_candidates)
+    for i in range(b):
+        h, p = _brute(veh, v[i], a[i], s[i], lam[i], grid)
+        assert np.isclose(out["h_gps"][i], h, rtol=1e-9, atol=1e-12)
+        assert np.isclose(out["p_bat_kw"][i], p) or np.isclose(out["h_gps"][i], h)
+
+
+def test_higher_lambda_means_less_battery_power():
+    veh = analytic.vehicle()
+    lams = np.linspace(0.5, 2.0, 16)
+    out = ecms_split(veh, np.full(16, 15.0), np.full(16, 0.3), np.full(16, 0.5), lams,
+                     candidates=analytic.evaluate_candidates)
+    assert np.all(np.diff(out["p_bat_kw"]) <= 1e-9)
+    assert out["p_bat_kw"][0] > 0 > out["p_bat_kw"][-1]   # cheap battery: discharge; dear: charge
+
+
+def test_soc_bounds_forbid_discharge_at_minimum():
+    veh = analytic.vehicle()
+    out = ecms_split(veh, 15.0, 0.3, 0.2, 0.5, candidates=analytic.evaluate_candidates)
+    assert out["p_bat_kw"][0] <= 0.0 and out["eng_power_kw"][0] > 0
