@@ -1,0 +1,1 @@
+"""Supervisory energy-management strategies (rule-based, ECMS, A-ECMS, DP, RL)."""

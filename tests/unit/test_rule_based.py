@@ -1,0 +1,106 @@
+"""Rule-based CD/CS controller: thresholds, hysteresis, dwell times, CD latch, batch == scalar."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phevcal.control.rule_based import RuleBasedController, load_params
+from phevcal.errors import PhevcalError
+
+P = load_params()
+ON = P["engine_on"]["cs_demand_on_kw"]
+OFF = P["engine_on"]["cs_demand_off_kw"]
+MIN_ON = P["timing"]["min_on_s"]
+
+
+def obs(demand, soc=0.34, v=10.0, cool=90.0):
+    return dict(demand_power_kw=demand, veh_speed_mps=v, soc_frac=soc, coolant_temp_c=cool,
+                accel_mps2=0.0, eng_on=0)
+
+
+def run(rb, seq, **kw):
+    out = []
+    for d in seq:
+        p_bat, mode = rb.act(obs(d, **kw))
+        assert mode is None
+        out.append((p_bat, rb.last["eng_on_cmd"]))
+    return out
+
+
+def test_engine_off_below_threshold_battery_supplies_demand():
+    rb = RuleBasedController(None, dt_s=1.0).reset(soc_target_frac=0.34)
+    p_bat, _ = rb.act(obs(ON - 3.0))
+    assert not rb.last["eng_on_cmd"]
+    assert p_bat == pytest.approx(ON - 3.0)
+
+
+def test_engine_starts_above_threshold_and_hysteresis_keeps_it_on():
+    rb = RuleBasedController(None, dt_s=1.0).reset()
+    mid = 0.5 * (ON + OFF)
+    res = run(rb, [ON + 5.0] + [mid] * 20)
+    assert all(on for _, on in res)          # between the thresholds it stays on
+    res = run(rb, [OFF - 5.0])
+    assert not res[-1][1]                    # below the stop threshold (after min on) it stops
+    # and between the thresholds again it does not restart
+    res = run(rb, [mid] * 5)
+    assert not any(on for _, on in res)
+
+
+def test_minimum_on_time():
+    rb = RuleBasedController(None, dt_s=1.0).reset()
+    res = run(rb, [ON + 5.0] + [0.0] * 12)
+    on = [o for _, o in res]
+    n_on = sum(on)
+    assert on[0] and n_on == int(MIN_ON)     # held for min_on_s steps of 1 s, then stopped
+    assert not on[-1]
+
+
+def test_engine_power_includes_charge_power_when_soc_low():
+    rb = RuleBasedController(None).reset(soc_target_frac=0.34)
+    p_bat, _ = rb.act(obs(ON + 5.0, soc=0.32))
+    # engine covers the demand plus charge power: the battery is charged (negative)
+    assert p_bat < 0
+    assert rb.last["eng_power_req_kw"] > ON + 5.0
+
+
+def test_charge_depleting_drives_electrically_then_latches_cs():
+    rb = RuleBasedController(None).reset(soc_target_frac=0.34)
+    p_bat, _ = rb.act(obs(30.0, soc=0.80))
+    assert not rb.last["eng_on_cmd"] and not rb.last["cs_mode"] and p_bat == pytest.approx(30.0)
+    rb.act(obs(5.0, soc=0.35))               # reaches target + margin: CS from now on
+    assert rb.last["cs_mode"]
+    rb.act(obs(5.0, soc=0.80))
+    assert rb.last["cs_mode"]                # latched
+
+
+def test_cold_engine_is_held_on_while_moving():
+    rb = RuleBasedController(None).reset()
+    res = run(rb, [ON + 5.0] + [0.0] * 15, cool=20.0)
+    assert all(on for _, on in res)
+    res = run(rb, [0.0], cool=20.0, v=0.0)   # standing: it may stop
+    assert not res[-1][1]
+
+
+def test_batch_equals_scalar_loop():
+    rng = np.random.default_rng(3)
+    demand = rng.uniform(-20, 45, size=(60, 5))
+    soc = rng.uniform(0.25, 0.45, size=(60, 5))
+    speed = rng.uniform(0, 30, size=(60, 5))
+    rb_b = RuleBasedController(None).reset()
+    batch = [rb_b.act(dict(demand_power_kw=demand[k], veh_speed_mps=speed[k], soc_frac=soc[k],
+                           coolant_temp_c=np.full(5, 60.0)))[0] for k in range(60)]
+    for j in range(5):
+        rb = RuleBasedController(None).reset()
+        sc = [rb.act(dict(demand_power_kw=demand[k, j], veh_speed_mps=speed[k, j], soc_frac=soc[k, j],
+                          coolant_temp_c=60.0))[0] for k in range(60)]
+        np.testing.assert_allclose(sc, [b[j] for b in batch])
+
+
+def test_bad_parameters_are_named():
+    with pytest.raises(PhevcalError, match="cs_demand_onn_kw"):
+        RuleBasedController(None, params={"engine_on": {"cs_demand_onn_kw": 3.0}})
+    with pytest.raises(PhevcalError, match="cs_demand_off_kw"):
+        RuleBasedController(None, params={"engine_on": {"cs_demand_off_kw": 99.0}})
+    with pytest.raises(PhevcalError, match="soc_frac"):
+        RuleBasedController(None).reset().act({"demand_power_kw": 1.0, "veh_speed_mps": 1.0})
