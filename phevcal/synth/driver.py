@@ -1,0 +1,95 @@
+"""The dyno driver: PI on the speed error with a feed-forward of the trace's road-load force.
+
+The driver sees the reference trace (speed and acceleration, with a short preview, as a human
+driver watching the driver's aid does) and commands a wheel force
+
+    F_cmd = F_ff(v_ref, a_ref) + m_eff * (kp * e + ki * ∫e dt),   e = v_ref - v
+
+where F_ff is the nominal road-load force (the driver's learned feel for the car, computed with
+the *nominal* vehicle), while the roller speed follows the *true* vehicle's dynamics
+
+    m_eff_true * dv/dt = F_cmd - F_road_true(v).
+
+Traction is limited by the powertrain's wheel power and force; braking is not (friction brakes).
+A small seeded Ornstein-Uhlenbeck pedal noise makes every test a slightly different drive, as
+on a real dyno. Parameters are data (``driver.toml``).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from phevcal.errors import PhevcalError
+
+DRIVER_FILE = Path(__file__).with_name("driver.toml")
+
+
+def load_driver_params(path=None) -> dict:
+    p = Path(path) if path is not None else DRIVER_FILE
+    try:
+        with open(p, "rb") as f:
+            d = tomllib.load(f)
+    except FileNotFoundError:
+        raise PhevcalError("driver parameter file not found", file=p, fix="give an existing TOML") from None
+    except tomllib.TOMLDecodeError as e:
+        raise PhevcalError(f"not valid TOML: {e}", file=p, fix="correct the TOML syntax") from None
+    return d["driver"]
+
+
+def road_force_n(veh, speed_mps, accel_mps2=0.0):
+    from phevcal.physics import road_load
+    return np.asarray(road_load.wheel_demand(veh, speed_mps, accel_mps2)["force_n"], dtype=float)
+
+
+def effective_mass_kg(veh) -> float:
+    """Inertial mass the road-load model uses (mass plus rotating inertia, if it models any)."""
+    return float(road_force_n(veh, 10.0, 1.0) - road_force_n(veh, 10.0, 0.0))
+
+
+class Driver:
+    """PI + feed-forward speed tracker over a forward longitudinal model of the true vehicle."""
+
+    def __init__(self, veh_nominal, veh_true, rng: np.random.Generator, params: dict | None = None):
+        self.p = dict(load_driver_params()) if params is None else dict(params)
+        self.veh_nom = veh_nominal
+        self.veh_true = veh_true
+        self.m_nom = effective_mass_kg(veh_nominal)
+        self.m_true = effective_mass_kg(veh_true)
+        self.rng = rng
+        self.reset()
+
+    def reset(self):
+        self.v = 0.0
+        self.integ = 0.0
+        self.noise_n = 0.0
+
+    def step(self, v_ref: float, a_ref: float, dt_s: float, *, traction_limit_n: float | None = None):
+        """Advance one step; returns (speed_mps, accel_mps2) of the roller over the step."""
+        p = self.p
+        if v_ref <= 0.0 and self.v < p["stop_speed_mps"]:
+            # standing: brake held, integrator reset
+            self.integ = 0.0
+            a = -self.v / dt_s if self.v > 0 else 0.0
+            self.v = 0.0
+            return 0.0, a
+        e = v_ref - self.v
+        self.integ = float(np.clip(self.integ + e * dt_s, -p["integ_limit_m"], p["integ_limit_m"]))
+        f_ff = float(road_force_n(self.veh_nom, v_ref, a_ref))
+        # OU pedal noise (force), seeded
+        th = dt_s / p["noise_tau_s"]
+        self.noise_n += -th * self.noise_n + np.sqrt(2 * th) * p["noise_force_n"] * self.rng.standard_normal()
+        f_cmd = f_ff + self.m_nom * (p["kp_per_s"] * e + p["ki_per_s2"] * self.integ) + self.noise_n
+        f_max = p["max_wheel_power_kw"] * 1e3 / max(self.v, 1.0)
+        f_max = min(f_max, p["max_wheel_force_n"] if traction_limit_n is None else traction_limit_n)
+        f_cmd = min(f_cmd, f_max)
+        f_road = float(road_force_n(self.veh_true, self.v, 0.0))
+        a = (f_cmd - f_road) / self.m_true
+        v_new = self.v + a * dt_s
+        if v_new < 0.0:
+            v_new, a = 0.0, -self.v / dt_s
+        # report the mid-step speed is not needed: the plant takes end-of-step speed and mean accel
+        self.v = v_new
+        return v_new, a

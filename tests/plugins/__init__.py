@@ -1,0 +1,1 @@
+"""Effect plug-ins used by the synth tests (undeclared effects a test plants)."""
