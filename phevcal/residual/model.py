@@ -73,6 +73,26 @@ class ResidualModel:
             out[t] = st.step(X[t:t + 1], None if gate is None else np.asarray(gate[t:t + 1]))[0]
         return out
 
+    def free_run_many(self, Xs: list, gates: list | None = None) -> list[np.ndarray]:
+        """Free-run several tests at once (batched stepper; shorter tests padded at the end)."""
+        if not Xs:
+            return []
+        B, T = len(Xs), max(len(x) for x in Xs)
+        F = len(self.features)
+        Xp = np.zeros((T, B, F))
+        Gp = np.ones((T, B), bool)
+        for b, x in enumerate(Xs):
+            x = np.asarray(x, float).reshape(-1, F)
+            Xp[:len(x), b] = x
+            Xp[len(x):, b] = x[-1] if len(x) else 0.0
+            if gates is not None and gates[b] is not None:
+                Gp[:len(x), b] = gates[b]
+        st = self.stepper(batch=B)
+        out = np.empty((T, B))
+        for t in range(T):
+            out[t] = st.step(Xp[t], Gp[t] if gates is not None else None)
+        return [out[:len(x), b].copy() for b, x in enumerate(Xs)]
+
     def stepper(self, batch: int = 1) -> "ResidualStepper":
         return ResidualStepper(self, batch)
 
