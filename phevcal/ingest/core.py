@@ -31,7 +31,7 @@ from phevcal.errors import PhevcalError
 from phevcal.hashing import sha256_file, sha256_json
 from phevcal.ingest import resample as RS
 from phevcal.ingest.dataset import FORMAT, FORMAT_VERSION, MANIFEST, Dataset
-from phevcal.ingest.mapping import Mapping, apply_mapping, default_mapping_for, load_mapping
+from phevcal.ingest.mapping import Mapping, apply_mapping, layered, load_mapping
 from phevcal.ingest.readers import detect_format, read_log
 from phevcal.ingest.recognise import recognise
 from phevcal.ingest.validate import (DEFAULT_MAX_GAP_S, DEFAULT_SPIKE_MAX_SAMPLES, Issue, required_channels,
@@ -155,7 +155,7 @@ def ingest(paths, name: str, *, fmt: str | None = None, mapping: str | Path | No
             raise PhevcalError(f"two input files give the same test id '{tid}' ({seen[tid]} and {p})", file=p,
                                fix="rename one of the files (the test id is the file name without extension)")
         seen[tid] = p
-        m: Mapping = user_map if user_map is not None else load_mapping(default_mapping_for(f))
+        m: Mapping = layered(user_map, f)
         plan.append({"path": p, "fmt": f, "id": tid, "mapping": m, "sha256": sha256_file(p),
                      "size_bytes": p.stat().st_size})
     maps = {id(x["mapping"]): x["mapping"] for x in plan}

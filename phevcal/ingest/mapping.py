@@ -110,6 +110,18 @@ def default_mapping_for(fmt: str) -> str:
     return "d3" if fmt == "d3" else "canonical"
 
 
+def layered(user: Mapping | None, fmt: str) -> Mapping:
+    """The mapping used for a file of format ``fmt``: the user's ``--mapping`` rules first, then the
+    built-in mapping of the format (so one command can ingest D3 and MDF files together)."""
+    base = load_mapping(default_mapping_for(fmt))
+    if user is None:
+        return base
+    return Mapping(name=f"{user.name}+{base.name}", rules=user.rules + base.rules, time=user.time or base.time,
+                   fuel_density_gpl=user.fuel_density_gpl if user.fuel_density_gpl is not None else base.fuel_density_gpl,
+                   passthrough_canonical=user.passthrough_canonical, path=user.path,
+                   sha256=sha256_bytes((user.sha256 + base.sha256).encode()))
+
+
 @dataclass
 class Mapped:
     """A log in canonical names and units (still at the source's rate)."""
