@@ -49,9 +49,9 @@ def _load_vehicle(vehicle):
     return load_vehicle(vehicle)
 
 
-def _seeds(seed: int):
-    ss = np.random.SeedSequence(int(seed))
-    truth_ss, struct_ss, driver_ss, sensor_ss = ss.spawn(4)
+def _seeds(seed: int, truth_seed: int):
+    truth_ss, struct_ss = np.random.SeedSequence([int(truth_seed), 1]).spawn(2)
+    driver_ss, sensor_ss = np.random.SeedSequence([int(seed), 2]).spawn(2)
     return (np.random.default_rng(truth_ss), np.random.default_rng(struct_ss),
             np.random.default_rng(driver_ss), np.random.default_rng(sensor_ss))
 
@@ -67,7 +67,7 @@ def _mode_int(m):
         return -1
 
 
-def drive(cycle, *, effects=(), effect_args=None, seed: int = 0, cold_start: bool = False,
+def drive(cycle, *, effects=(), effect_args=None, seed: int = 0, truth_seed: int | None = None, cold_start: bool = False,
           coolant_temp_c: float | None = None, ambient_temp_c: float = 25.0, soc_frac: float = 0.34,
           soc_target_frac: float | None = None, vehicle="paper_phev", truth=None, sensors=True,
           controller_params=None, dt_s: float = LOG_DT_S, progress=None) -> SynthResult:
@@ -80,8 +80,10 @@ def drive(cycle, *, effects=(), effect_args=None, seed: int = 0, cold_start: boo
         or spec strings ``package.module:callable`` / ``file.py:callable``.
     effect_args: for spec strings, ``[INDEX:]key=value`` items (as ``--effect-arg``), or a list of
         kwargs dicts, one per effect.
-    seed: seeds the truth deviations, the structure draws, the driver and the sensors (each its own
-        stream: same seed, same vehicle and noise whatever the effects).
+    seed: seeds the driver's and the sensors' noise (each its own stream: same seed, same noise
+        whatever the effects).
+    truth_seed: seeds the true unit (parameter deviations and structure draws); default ``seed``.
+        Tests of one vehicle share it.
     cold_start: start with coolant and oil at ambient; else ``coolant_temp_c`` (default 90 degC).
     truth: None/'default' (phevcal/synth/truth.toml), 'nominal' (no deviation, no structure), a path
         or a dict of the same layout.
@@ -89,7 +91,8 @@ def drive(cycle, *, effects=(), effect_args=None, seed: int = 0, cold_start: boo
     """
     cyc = _load_cycle(cycle)
     veh_nom = _load_vehicle(vehicle)
-    rng_truth, rng_struct, rng_driver, rng_sensor = _seeds(seed)
+    truth_seed = int(seed if truth_seed is None else truth_seed)
+    rng_truth, rng_struct, rng_driver, rng_sensor = _seeds(seed, truth_seed)
 
     # ---- start conditions
     if not -40.0 <= float(ambient_temp_c) <= 50.0:
@@ -198,6 +201,7 @@ def drive(cycle, *, effects=(), effect_args=None, seed: int = 0, cold_start: boo
         "generator": "phevcal synth",
         "cycle": cyc.name,
         "seed": int(seed),
+        "truth_seed": truth_seed,
         "dt_s": dt_s,
         "vehicle": getattr(veh_nom, "name", str(vehicle)),
         "start": {"cold_start": bool(cold_start), "coolant_temp_c": t_cool0, "oil_temp_c": t_oil0,
@@ -232,6 +236,7 @@ def summarize(frame: pd.DataFrame, truth: pd.DataFrame, veh, meta: dict) -> dict
     return {
         "cycle": meta["cycle"],
         "seed": meta["seed"],
+        "truth_seed": meta["truth_seed"],
         "rows": int(len(frame)),
         "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
         "distance_km": dist_km,

@@ -49,6 +49,24 @@ def effective_mass_kg(veh) -> float:
     return float(road_force_n(veh, 10.0, 1.0) - road_force_n(veh, 10.0, 0.0))
 
 
+class RoadForce:
+    """Fast scalar road force F(v) = f0 [v > v_stand] + c2 v^2 at zero acceleration, with f0 and c2
+    read off ``phevcal.physics.road_load`` (probed at 10 and 20 m/s, checked at 15 m/s), so that the
+    physics stays the one source of the road-load law."""
+
+    def __init__(self, veh):
+        f10, f15, f20 = (float(road_force_n(veh, v, 0.0)) for v in (10.0, 15.0, 20.0))
+        self.c2 = (f20 - f10) / 300.0
+        self.f0 = f10 - 100.0 * self.c2
+        self.v_stand = float(getattr(veh.road, "standstill_speed_mps", 0.0))
+        if abs(self.f0 + 225.0 * self.c2 - f15) > 1e-6 * max(1.0, abs(f15)):
+            raise PhevcalError("road load is not of the form f0 + c2 v^2; the driver's fast path does not apply",
+                               fix="extend phevcal.synth.driver.RoadForce")
+
+    def __call__(self, v: float) -> float:
+        return (self.f0 if v > self.v_stand else 0.0) + self.c2 * v * v
+
+
 class Driver:
     """PI + feed-forward speed tracker over a forward longitudinal model of the true vehicle."""
 
@@ -58,6 +76,8 @@ class Driver:
         self.veh_true = veh_true
         self.m_nom = effective_mass_kg(veh_nominal)
         self.m_true = effective_mass_kg(veh_true)
+        self.road_nom = RoadForce(veh_nominal)
+        self.road_true = RoadForce(veh_true)
         self.rng = rng
         self.reset()
 
@@ -77,7 +97,7 @@ class Driver:
             return 0.0, a
         e = v_ref - self.v
         self.integ = float(np.clip(self.integ + e * dt_s, -p["integ_limit_m"], p["integ_limit_m"]))
-        f_ff = float(road_force_n(self.veh_nom, v_ref, a_ref))
+        f_ff = self.m_nom * a_ref + self.road_nom(v_ref)
         # OU pedal noise (force), seeded
         th = dt_s / p["noise_tau_s"]
         self.noise_n += -th * self.noise_n + np.sqrt(2 * th) * p["noise_force_n"] * self.rng.standard_normal()
@@ -85,11 +105,10 @@ class Driver:
         f_max = p["max_wheel_power_kw"] * 1e3 / max(self.v, 1.0)
         f_max = min(f_max, p["max_wheel_force_n"] if traction_limit_n is None else traction_limit_n)
         f_cmd = min(f_cmd, f_max)
-        f_road = float(road_force_n(self.veh_true, self.v, 0.0))
+        f_road = self.road_true(self.v)
         a = (f_cmd - f_road) / self.m_true
         v_new = self.v + a * dt_s
         if v_new < 0.0:
             v_new, a = 0.0, -self.v / dt_s
-        # report the mid-step speed is not needed: the plant takes end-of-step speed and mean accel
         self.v = v_new
         return v_new, a

@@ -2,7 +2,8 @@
 
 ``truth.toml`` holds the configuration (data, with reasoning):
 
-* ``[deviations]`` — dotted paths into ``VehicleParams.to_dict()`` with a relative (``rel_sd``)
+* ``[deviations]`` — dotted paths into ``VehicleParams.to_dict()`` (``spec.`` may be omitted;
+  ``maps.<table>.<column>`` scales a whole map column) with a relative (``rel_sd``)
   or absolute (``abs_sd``) standard deviation; each draw is a seeded normal clipped at
   ``clip_sd`` standard deviations. A path that the vehicle does not have is an error naming it.
 * ``[structure.<name>]`` — the built-in structure the nominal model lacks
@@ -73,6 +74,12 @@ def deviate_params(veh_dict: dict, cfg: dict, rng: np.random.Generator, source: 
     for path in sorted(cfg.get("deviations", {})):
         spec = cfg["deviations"][path]
         val, ok = _get_path(out, path)
+        if not ok and "spec" in out:  # VehicleParams.to_dict() = {"spec": ..., "maps": ...}
+            val, ok = _get_path(out, "spec." + path)
+            if ok:
+                path_full = "spec." + path
+        else:
+            path_full = path
         if not ok:
             raise PhevcalError(f"truth deviation names '{path}', which the vehicle parameters do not have",
                                file=source, channel=path,
@@ -91,7 +98,7 @@ def deviate_params(veh_dict: dict, cfg: dict, rng: np.random.Generator, source: 
         if "max" in spec:
             new = np.minimum(new, float(spec["max"]))
         new_val = new.tolist() if isinstance(val, (list, tuple)) else float(new)
-        _set_path(out, path, new_val)
+        _set_path(out, path_full, new_val)
         drawn[path] = {"nominal": val if not isinstance(val, (list, tuple)) else "array",
                        "true": new_val if not isinstance(val, (list, tuple)) else f"x(1{z * float(spec.get('rel_sd', 0)):+.4f})",
                        "z": z}
