@@ -168,8 +168,21 @@ def _read_text(path: Path, fmt: str) -> RawLog:
                            fix="every value must be a number (or empty/NaN for missing)") from None
     if tbl.num_rows == 0:
         raise PhevcalError("header only, no data rows", file=path, fix="re-export the log with its data")
-    cols = {n: tbl.column(n).to_numpy(zero_copy_only=False).astype(np.float64, copy=False) for n in names}
+    cols = {n: _to_np(tbl.column(n)) for n in names}
     return RawLog(path, fmt, cols, units, time=_guess_time(names))
+
+
+def _to_np(col) -> np.ndarray:
+    """A pyarrow (chunked) numeric array as float64 numpy, nulls as NaN (no pandas round trip)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    chunks = [pc.fill_null(c.cast(pa.float64()), np.nan) if c.null_count else c.cast(pa.float64())
+              for c in getattr(col, "chunks", [col])]
+    if not chunks:
+        return np.empty(0)
+    arrs = [c.to_numpy(zero_copy_only=False) for c in chunks]
+    return arrs[0] if len(arrs) == 1 else np.concatenate(arrs)
 
 
 def _guess_time(names) -> str | None:
@@ -197,7 +210,7 @@ def _read_parquet(path: Path, fmt: str) -> RawLog:
         col = tbl.column(fld.name)
         t = fld.type
         if pa.types.is_timestamp(t) or pa.types.is_duration(t):
-            arr = col.cast(pa.int64()).to_numpy(zero_copy_only=False).astype(np.float64)
+            arr = _to_np(col.cast(pa.int64()))
             unit_scale = {"s": 1, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}[t.unit]
             cols[fld.name] = (arr - (arr[0] if pa.types.is_timestamp(t) else 0)) * unit_scale
             units[fld.name] = "s"
@@ -205,7 +218,7 @@ def _read_parquet(path: Path, fmt: str) -> RawLog:
         if not (pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_boolean(t)):
             raise PhevcalError(f"column of type {t}, not numeric", file=path, channel=fld.name,
                                fix="store channels as numbers; map or drop text columns before ingest")
-        cols[fld.name] = col.to_numpy(zero_copy_only=False).astype(np.float64)
+        cols[fld.name] = _to_np(col)
         meta = fld.metadata or {}
         u = meta.get(b"unit") or meta.get(b"units")
         units[fld.name] = u.decode() if u is not None else None
