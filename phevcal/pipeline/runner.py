@@ -113,6 +113,7 @@ class Runner:
         for n in self.only | self.force:
             spec.step(n)    # raises a clear error for an unknown name
         self._code_hashes: dict[str, str] = {}
+        self._plans: dict[str, StepPlan] = {}
 
     # ------------------------------------------------------------------ hashing
     def _code(self, uses: str) -> str:
@@ -132,8 +133,13 @@ class Runner:
 
     def _identity(self, step: StepSpec, ups: dict[str, Artifact]) -> dict:
         stage = STAGES[step.uses]
+        inputs = stage.input_hashes(step.params, ups)
+        # every output of every step read (two steps may make the same kind, e.g. two feature reports)
+        for dep in sorted(set(step.after) | set(step.needs)):
+            for kind, a in sorted(self._plans.get(dep, StepPlan(dep, "", "", "")).outputs.items()):
+                inputs[f"{dep}.{kind}"] = a.sha256
         return {"stage": step.uses, "stage_params": step.params,
-                "inputs": stage.input_hashes(step.params, ups), "code_hash": self._code(step.uses)}
+                "inputs": inputs, "code_hash": self._code(step.uses)}
 
     # ------------------------------------------------------------------ planning
     def _previous(self, step: StepSpec) -> dict | None:
@@ -193,6 +199,7 @@ class Runner:
     def plan(self) -> list[StepPlan]:
         """What would run and why (nothing is executed)."""
         plans: dict[str, StepPlan] = {}
+        self._plans = plans
         for step in self.spec.steps:
             plans[step.name] = self.decide(step, plans, executing=False)
         return list(plans.values())
@@ -225,6 +232,8 @@ class Runner:
             for a in out.outputs.values():
                 if a.path:
                     self.store.log_artifact(rid, a.kind, a.path, a.sha256)
+            for sha, path, kind in getattr(out, "lineage", []):
+                self.store.add_lineage(rid, artifact_sha256=sha, path=path, kind=kind)
             if out.metrics:
                 self.store.log_metrics(rid, out.metrics)
             self.store.log_params(rid, {"outputs": {k: a.to_dict() for k, a in out.outputs.items()},
@@ -276,7 +285,9 @@ class Runner:
         from phevcal.pipeline.stages import StageOutput
         from phevcal.report.build import build_report
         out_dir = step.params.get("out") or str(artifacts_root() / "reports" / self.spec.name)
-        info = build_report(self.store, pipeline_run=pipeline_run, out_dir=out_dir,
+        steps = {n: {"stage": p.uses, "status": p.status or ("cached" if p.action == "skip" else p.action),
+                     "run_id": p.run_id} for n, p in self._plans.items() if n != step.name}
+        info = build_report(self.store, pipeline_run=pipeline_run, out_dir=out_dir, steps=steps,
                             title=step.params.get("title"), pipeline_name=self.spec.name)
         art = Artifact("report", info["html"], info["html"], sha256_file(info["html"]))
         return StageOutput(outputs={"report": art}, result=info,
@@ -288,6 +299,7 @@ class Runner:
                        "only": sorted(self.only), "force": sorted(self.force)}
         prid = self.store.start_run(PIPELINE_STAGE, spec_params, self.argv)
         plans: dict[str, StepPlan] = {}
+        self._plans = plans
         status = "finished"
         error = None
         t0 = time.monotonic()

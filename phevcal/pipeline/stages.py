@@ -52,6 +52,7 @@ class StageOutput:
     outputs: dict[str, Artifact]
     result: dict                       # the stage's --json document
     metrics: dict[str, float] = field(default_factory=dict)
+    lineage: list = field(default_factory=list)     # extra inputs read: (sha256, path, kind)
 
 
 # ---------------------------------------------------------------------------------- code hash
@@ -100,7 +101,15 @@ def command_available(name: str) -> str | None:
 
 def command_options(name: str) -> dict:
     """{param_name: click.Parameter} of ``phevcal <name>``."""
-    return {p.name: p for p in _cli_command(name).params if p.name not in ("ctx", "help")}
+    out = {}
+    for p in _cli_command(name).params:
+        if p.name in ("ctx", "help", "as_json", "db"):
+            continue
+        out[p.name] = p
+        for o in getattr(p, "opts", []):             # --rate-hz is also accepted as rate_hz
+            if o.startswith("--"):
+                out.setdefault(o[2:].replace("-", "_"), p)
+    return out
 
 
 def build_argv(command: str, params: dict, where: str = "") -> list[str]:
@@ -232,7 +241,7 @@ def _artifact_for(kind: str, result: dict, refs_kind: str) -> Artifact | None:
     if man.exists():
         with contextlib.suppress(Exception):
             m = json.loads(man.read_text())
-            sha = m.get("hash") or m.get("sha256")
+            sha = m.get("hash") or m.get("content_hash") or m.get("sha256")
     if kind == "dataset" and result.get("hash"):
         sha = result["hash"]
     if not sha:
@@ -331,12 +340,52 @@ class IngestStage(Stage):
         return files
 
     def argv(self, params, upstream, where=""):
-        p = dict(params)
-        p["inputs"] = [str(f) for f in self.file_inputs(params)]
-        return [self.command] + build_argv(self.command, p, where)
+        """The equivalent command line (recorded with the run)."""
+        out = [self.command] + [str(f) for f in self.file_inputs(params)]
+        for k, v in params.items():
+            if k != "inputs":
+                out += [f"--{k.replace('_', '-')}", ",".join(map(str, v)) if isinstance(v, list) else str(v)]
+        return out
+
+    # params of the ingest stage -> keyword of phevcal.ingest.ingest (the stage function)
+    FUNC_PARAMS = {"name": "name", "format": "fmt", "mapping": "mapping", "rate_hz": "rate_hz",
+                   "for": "for_stages", "skip_bad": "skip_bad", "max_gap_s": "max_gap_s",
+                   "fuel_density_gpl": "fuel_density_gpl"}
+
+    def unavailable(self):
+        try:
+            from phevcal.ingest import ingest  # noqa: F401
+        except ImportError as e:
+            return f"phevcal.ingest is not built yet ({e})"
+        return None
 
     def check_params(self, params, upstream_kinds, where=""):
-        self.argv(params, {}, where)
+        bad = set(params) - set(self.FUNC_PARAMS) - {"inputs"}
+        if bad:
+            raise PhevcalError(f"{where}unknown ingest parameters {sorted(bad)}", channel=sorted(bad)[0],
+                               fix=f"use: inputs, {', '.join(self.FUNC_PARAMS)}")
+        if "name" not in params:
+            raise PhevcalError(f"{where}the ingest stage needs params.name (the dataset name)",
+                               channel="name", fix='add name = "sample"')
+        self.file_inputs(params)
+
+    def run(self, params, upstream, where=""):
+        """Calls the stage function phevcal.ingest.ingest (not the CLI): the runner records it."""
+        from phevcal.cli.common import log
+        from phevcal.ingest import ingest
+        self.check_params(params, (), where)
+        kw = {self.FUNC_PARAMS[k]: v for k, v in params.items() if k in self.FUNC_PARAMS and k != "name"}
+        if "for_stages" in kw and isinstance(kw["for_stages"], str):
+            kw["for_stages"] = [kw["for_stages"]]
+        res = ingest(self.file_inputs(params), params["name"], progress=log, **kw)
+        result = dict(res.manifest)
+        result.update(path=str(res.path), reused=res.reused, rejected=res.rejected)
+        out = StageOutput(outputs={"dataset": Artifact("dataset", f"{res.manifest['name']}@v{res.manifest['version']}",
+                                                        str(res.path), res.manifest["hash"])},
+                          result=result, metrics={k: float(v) for k, v in res.metrics.items()
+                                                  if isinstance(v, (int, float)) and not isinstance(v, bool)})
+        out.lineage = [(s["sha256"], s["path"], "source") for s in res.sources]
+        return out
 
     def outputs(self, result, params):
         a = _artifact_for("dataset", result, "datasets")
