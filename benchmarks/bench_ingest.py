@@ -61,18 +61,16 @@ def make_files(out: Path, size_mb: float, n_files: int, fmt: str) -> list[Path]:
     base = pd.concat([b[cols] for b in bases], ignore_index=True)
     dt = float(np.median(np.diff(bases[0]["time_s"].to_numpy())))
     base["time_s"] = np.arange(len(base)) * dt
-    # bytes per row as CSV, from a sample
-    sample = pa.BufferOutputStream()
-    pacsv.write_csv(pa.Table.from_pandas(base.iloc[:2000], preserve_index=False), sample)
-    bytes_per_row = sample.getvalue().size / 2000
-    rows_per_file = int(size_mb * 1e6 / n_files / bytes_per_row)
-    reps = max(1, int(np.ceil(rows_per_file / len(base))))
     out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for i in range(n_files):
-        big = pd.concat([base] * reps, ignore_index=True).iloc[:rows_per_file].copy()
+    ext = "csv" if fmt == "csv" else "mf4"
+
+    def tiled(n_rows):
+        reps = max(1, int(np.ceil(n_rows / len(base))))
+        big = pd.concat([base] * reps, ignore_index=True).iloc[:n_rows].copy()
         big["time_s"] = np.round(np.arange(len(big)) * dt, 6)
-        p = out / f"log_{i:03d}.{'csv' if fmt == 'csv' else 'mf4'}"
+        return big
+
+    def write(big, p):
         if fmt == "csv":
             pacsv.write_csv(pa.Table.from_pandas(big, preserve_index=False), p)
         else:
@@ -84,6 +82,17 @@ def make_files(out: Path, size_mb: float, n_files: int, fmt: str) -> list[Path]:
             m.append([Signal(big[c].to_numpy(), t, name=c, unit=CHANNELS[c].unit) for c in cols if c != "time_s"])
             m.save(str(p), overwrite=True)
             m.close()
+
+    # bytes per row of this format, from a sample file, so that the total is at least size_mb
+    probe = out / f"probe.{ext}"
+    write(tiled(50_000), probe)
+    bytes_per_row = probe.stat().st_size / 50_000
+    probe.unlink()
+    rows_per_file = int(np.ceil(size_mb * 1e6 / n_files / bytes_per_row * 1.01))
+    paths = []
+    for i in range(n_files):
+        p = out / f"log_{i:03d}.{ext}"
+        write(tiled(rows_per_file), p)
         paths.append(p)
     return paths
 
