@@ -54,11 +54,15 @@ def set_path(d: dict, path: str, value):
 
 
 def apply_calibration(vdict: dict, cal: dict) -> dict:
-    """A copy of the vehicle dict with the calibrated (applied) parameters set."""
+    """A copy of the vehicle dict with the calibrated (applied) parameters set.
+
+    ``vdict`` is ``VehicleParams.to_dict()`` (parameters under ``"spec"``) or the spec itself.
+    """
     out = copy.deepcopy(vdict)
+    spec = out["spec"] if "spec" in out else out
     for path, rec in (cal.get("parameters") or {}).items():
         if rec.get("applied", True):
-            set_path(out, path, float(rec["value"]))
+            set_path(spec, path, float(rec["value"]))
     return out
 
 
@@ -200,9 +204,11 @@ def _fit_group(name, paths, fun, theta0, train, held, unit):
         se, corr = np.full(p, np.nan), None
 
     def err(th, data):
-        if data is None or not len(next(iter(data.values()))):
+        if data is None or (isinstance(data, dict) and not len(next(iter(data.values())))):
             return None
         r = fun(np.asarray(th, float), data)
+        if r.size == 0:
+            return None
         return {"rmse": float(np.sqrt(np.mean(r ** 2))), "mae": float(np.mean(np.abs(r))), "n": int(r.size)}
 
     return {"group": name, "unit": unit, "n_rows": int(n), "converged": bool(sol.success),

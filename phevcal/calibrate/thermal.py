@@ -1,0 +1,103 @@
+"""Thermal group of the calibration: thermal mass and heat-transfer coefficients (Eq. 10).
+
+The coolant temperature is simulated with the physics thermal model (``phevcal.physics.thermal``)
+driven by each test's logged engine operating point, all training tests at once (batched), and
+``least_squares`` fits ``engine.thermal.{mass_kg, radiator_ua_kw_per_k, convection_ua_kw_per_k,
+exhaust_heat_frac}`` to the logged coolant temperature. The throttle air flow and lambda command of
+the mean-value model come from one replay with the nominal parameters (they do not depend on these
+thermal parameters except through the EGR enable threshold, which is ignored here); the fuel's cold
+factor (Eq. 2) is evaluated on the simulated coolant at every step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from phevcal.calibrate.core import _fit_group
+
+PATHS = ["engine.thermal.mass_kg", "engine.thermal.radiator_ua_kw_per_k", "engine.thermal.convection_ua_kw_per_k",
+         "engine.thermal.exhaust_heat_frac"]
+BOUNDS = {"engine.thermal.mass_kg": (10.0, 900.0), "engine.thermal.radiator_ua_kw_per_k": (0.01, 19.0),
+          "engine.thermal.convection_ua_kw_per_k": (0.0, 1.9), "engine.thermal.exhaust_heat_frac": (0.05, 0.95)}
+
+
+def _inputs(vehicle, ds, tids, frames, dt_s):
+    from phevcal.physics import engine_mvm as mv
+    from phevcal.residual.replay import ENG_ON_RPM, replay
+    from phevcal.residual.targets import start_conditions
+
+    out = []
+    for tid in tids:
+        f = frames[tid]
+        st = start_conditions(ds, tid, f)
+        r = replay(vehicle, f, dt_s=dt_s, start=st)
+        spd = r["eng_speed_rpm"].to_numpy()
+        lam = mv.lambda_command(vehicle.engine.mvm, r["eng_torque_nm"].to_numpy(),
+                                vehicle.engine_map.max_torque_nm(spd))
+        out.append({"m_at": r["throttle_air_gps"].to_numpy(), "lam": lam, "p_kw": r["eng_power_kw"].to_numpy(),
+                    "on": spd > ENG_ON_RPM, "amb": r["ambient_temp_c"].to_numpy(),
+                    "t0": float(st["coolant_temp_c"]), "meas": f["coolant_temp_c"].to_numpy(float)})
+    return out
+
+
+def _batch(inp):
+    B, T = len(inp), max(len(x["meas"]) for x in inp)
+    arr = {k: np.zeros((T, B)) for k in ("m_at", "lam", "p_kw", "amb", "meas")}
+    on = np.zeros((T, B), bool)
+    valid = np.zeros((T, B), bool)
+    for b, x in enumerate(inp):
+        n = len(x["meas"])
+        for k in arr:
+            arr[k][:n, b] = x[k]
+            arr[k][n:, b] = x[k][-1] if k in ("amb", "lam") else 0.0
+        on[:n, b] = x["on"]
+        valid[:n, b] = np.isfinite(x["meas"])
+    arr["lam"] = np.where(arr["lam"] > 0, arr["lam"], 1.0)
+    return arr, on, valid, np.array([x["t0"] for x in inp])
+
+
+def simulate(vehicle, theta, batch, dt_s):
+    from phevcal.physics import engine_mvm as mv
+    from phevcal.physics import thermal as tm
+
+    arr, on, valid, t0 = batch
+    th = vehicle.engine.thermal.model_copy(update={p.split(".")[-1]: float(v) for p, v in zip(PATHS, theta)})
+    mvm = vehicle.engine.mvm
+    T = arr["m_at"].shape[0]
+    t_c = t0.copy()
+    out = np.empty_like(arr["m_at"])
+    for k in range(T):
+        m_d = np.where(on[k], mv.fuel_dynamic_gps(mvm, arr["m_at"][k], arr["lam"][k], t_c), 0.0)
+        d = tm.coolant_temp_dot_c_per_s(th, fuel_gps=m_d, lhv_kj_per_g=mvm.lhv_kj_per_g,
+                                        eng_power_kw=np.where(on[k], arr["p_kw"][k], 0.0),
+                                        coolant_temp_c=t_c, ambient_temp_c=arr["amb"][k])
+        t_c = t_c + dt_s * d
+        out[k] = t_c
+    return out
+
+
+def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=None) -> dict:
+    say = progress or (lambda m: None)
+    if any("coolant_temp_c" not in frames[t] or "eng_torque_nm" not in frames[t] for t in train):
+        return {"skipped": {"group": "thermal", "reason": "coolant_temp_c / eng_torque_nm missing"}}
+    say(f"calibrating thermal on {len(train)} training tests (batched coolant simulation)")
+    tr = _batch(_inputs(vehicle, ds, train, frames, dt_s))
+    ho = _batch(_inputs(vehicle, ds, held, frames, dt_s)) if held else None
+    theta0 = [float(getattr(vehicle.engine.thermal, p.split(".")[-1])) for p in PATHS]
+
+    def fun(theta, data):
+        sim = simulate(vehicle, theta, data, dt_s)
+        arr, _, valid, _ = data
+        return (sim - arr["meas"])[valid]
+
+    import phevcal.calibrate.core as core
+    saved = dict(core.BOUNDS)
+    core.BOUNDS.update(BOUNDS)
+    try:
+        res = _fit_group("thermal", PATHS, fun, theta0, tr, ho, "degC")
+    finally:
+        core.BOUNDS.clear()
+        core.BOUNDS.update(saved)
+    return res
