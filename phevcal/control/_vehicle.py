@@ -51,9 +51,9 @@ def soc_target(veh) -> float:
 
 def p_bat_limits_kw(veh) -> tuple[float, float]:
     """(charge limit < 0, discharge limit > 0) in kW."""
-    pmax = _get(veh, "battery.p_discharge_max_kw", "battery.max_discharge_power_kw", "battery.p_max_kw",
+    pmax = _get(veh, "battery.max_discharge_kw", "battery.p_discharge_max_kw", "battery.p_max_kw",
                 default=0.0)
-    pmin = _get(veh, "battery.p_charge_max_kw", "battery.max_charge_power_kw", "battery.p_min_kw", default=0.0)
+    pmin = _get(veh, "battery.max_charge_kw", "battery.p_charge_max_kw", "battery.p_min_kw", default=0.0)
     if not pmax:
         # machine-limited: MG2 motoring plus MG1 motoring
         pmax = float(_get(veh, "mot.max_power_kw", "mot_map.max_power_kw", default=70.0)) + \

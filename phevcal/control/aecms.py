@@ -74,7 +74,7 @@ class AECMSController:
                        p_bat_grid_kw=self.grid, dt_s=self.dt_s, candidates=self.candidates)
         o["lambda"] = lam
         self.last = o
-        return o["p_bat_kw"], o["mode"]
+        return o["p_bat_req_kw"], o["mode"]
 
 
 def tune(veh, speed_mps, accel_mps2, *, soc0_frac, soc_ref_frac, dt_s=1.0, n_lam0=7, kp_values=None,

@@ -50,7 +50,7 @@ def evaluate_candidates(veh, speed_mps, accel_mps2, p_bat_kw, soc_frac):
     p_dem, p_req, soc = np.broadcast_arrays(p_dem, p_req, np.asarray(soc_frac, float))
     wheel_from_bat = np.where(p_req > 0, p_req * ETA_ELEC, p_req / ETA_ELEC)
     p_eng = p_dem - wheel_from_bat
-    ev = p_eng <= 0.0
+    ev = p_eng <= 1e-6
     # engine off: the battery delivers exactly the demand (regeneration when braking)
     p_ev = np.where(p_dem > 0, p_dem / ETA_ELEC, p_dem * ETA_ELEC)
     p_bat = np.where(ev, np.maximum(p_ev, -P_BAT_MAX_KW), p_req)

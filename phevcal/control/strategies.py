@@ -28,7 +28,7 @@ class ECMSController:
                        p_bat_grid_kw=self.grid, dt_s=self.dt_s, candidates=self.candidates)
         o["lambda"] = np.broadcast_to(np.asarray(self.lam, float), o["p_bat_kw"].shape)
         self.last = o
-        return o["p_bat_kw"], o["mode"]
+        return o["p_bat_req_kw"], o["mode"]
 
 
 class DPController:
@@ -48,7 +48,7 @@ class DPController:
         soc = float(np.asarray(obs["soc_frac"]).reshape(-1)[0])
         k = self.sol.decide(t, soc)
         self.last = {"index": k}
-        return float(self.sol.p_bat_kw[t, k]), int(self.sol.mode[t, k])
+        return float(self.sol.p_req_kw[k]), int(self.sol.mode[t, k])
 
 
 class RuleBasedAdapter:
@@ -89,4 +89,6 @@ def split_for_engine_power(veh, speed_mps, accel_mps2, soc_frac, p_eng_req_kw, *
     d = np.abs(np.broadcast_to(c["eng_power_kw"], shape) - pe[:, None])
     idx = np.argmin(np.where(feas, d, d + 1e9), axis=1)
     r = np.arange(b)
-    return {k: np.broadcast_to(c[k], shape)[r, idx] for k in ("p_bat_kw", "mode", "eng_power_kw", "fuel_rate_gps")}
+    out = {k: np.broadcast_to(c[k], shape)[r, idx] for k in ("p_bat_kw", "mode", "eng_power_kw", "fuel_rate_gps")}
+    out["p_bat_req_kw"] = grid[0, idx]
+    return out

@@ -53,7 +53,7 @@ class _PlantEnv(gym.Env):
 
     def __init__(self, plant, veh, speed_mps, accel_mps2, *, demand_kw=None, soc_target_frac=0.34, tau=3.0,
                  decision_s=1.0, soc0_spread_frac=0.0, reward_scale=1000.0, candidates=None, p_bat_grid_kw=None,
-                 coolant0_c=90.0, ambient_c=25.0):
+                 coolant0_c=90.0, ambient_c=25.0, record=False):
         if not TAU_RANGE[0] <= tau <= TAU_RANGE[1]:
             raise ValueError(f"tau {tau} outside {TAU_RANGE}")
         self.plant, self.veh = plant, veh
@@ -78,6 +78,8 @@ class _PlantEnv(gym.Env):
         self.dist_rem_m = np.cumsum((self.speed * self.dt_s)[::-1])[::-1]
         self.k = 0
         self.last_out: dict = {}
+        self.record = bool(record)
+        self.trace: list[dict] = []
 
     # ---- helpers
     def _soc(self):
@@ -96,6 +98,7 @@ class _PlantEnv(gym.Env):
                          ambient_temp_c=options.get("ambient_c", self.ambient_c))
         self.k = 0
         self.last_out = {}
+        self.trace = []
         self.ep = {"fuel_g": 0.0, "return": 0.0, "steps": 0}
 
     def _advance(self, split_fn):
@@ -109,6 +112,8 @@ class _PlantEnv(gym.Env):
             out = self.plant.step(self.speed[self.k], self.accel[self.k], p_req, mode)
             f = float(np.asarray(out["fuel_rate_gps"]).reshape(-1)[0])
             self.last_out = out
+            if self.record:
+                self.trace.append(dict(out, **extra))
             dsoc = self._soc() - self.soc_target
             pen = dsoc * dsoc if dsoc < 0 else 0.0
             r -= (f / GASOLINE_DENSITY_GPL + self.tau * pen) * self.dt_s
@@ -166,7 +171,7 @@ class RLECMSEnv(_PlantEnv):
         def split(k):
             o = ecms_split(self.veh, self.speed[k], self.accel[k], self._soc(), lam, p_bat_grid_kw=self.grid,
                            dt_s=self.dt_s, candidates=self.candidates)
-            return float(o["p_bat_kw"][0]), int(o["mode"][0]), {"lambda": lam}
+            return float(o["p_bat_req_kw"][0]), int(o["mode"][0]), {"lambda": lam}
 
         r, term, info = self._advance(split)
         return self._obs(), float(r), bool(term), False, info
@@ -196,7 +201,7 @@ class ConventionalRLEnv(_PlantEnv):
         def split(k):
             o = split_for_engine_power(self.veh, self.speed[k], self.accel[k], self._soc(), pe,
                                        p_bat_grid_kw=self.grid, candidates=self.candidates, dt_s=self.dt_s)
-            return float(o["p_bat_kw"][0]), int(o["mode"][0]), {"p_eng_req_kw": pe}
+            return float(o["p_bat_req_kw"][0]), int(o["mode"][0]), {"p_eng_req_kw": pe}
 
         r, term, info = self._advance(split)
         return self._obs(), float(r), bool(term), False, info

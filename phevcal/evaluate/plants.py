@@ -32,6 +32,7 @@ class PlantHandle:
     meta: dict = field(default_factory=dict)
     candidates: Callable | None = None     # quasi-static kernel; None = phevcal.physics.quasi_static
     demand_fn: Callable | None = None      # (speed, accel) -> wheel demand kW; None = physics road load
+    soc_dot: Callable | None = None        # (p_bat_kw, soc_frac) -> 1/s; None = phevcal.physics.battery (Eq. 21)
 
     def make(self, dt_s: float = 1.0):
         return self.factory(dt_s)

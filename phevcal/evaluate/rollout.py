@@ -93,11 +93,18 @@ def rollout(plant, controller, speed_mps, accel_mps2, *, soc0_frac=0.34, coolant
             for key in ("veh_speed_mps", "accel_mps2", "demand_power_kw"):
                 obs[key] = np.full(batch, obs[key])
         p_req, mode_req = controller.act(obs)
+        if batch is None:
+            p_req = float(np.asarray(p_req).reshape(-1)[0])
+            mode_req = None if mode_req is None else int(np.asarray(mode_req).reshape(-1)[0])
         out = plant.step(obs["veh_speed_mps"], obs["accel_mps2"], p_req, mode_req)
         out.setdefault("demand_power_kw", obs["demand_power_kw"])
         for key in keep:
             val = out.get(key)
-            rec[key].append(np.nan if val is None else np.asarray(val))
+            if val is None:
+                val = np.nan
+            elif batch is None:
+                val = np.asarray(val).reshape(-1)[0]
+            rec[key].append(np.asarray(val))
         last = getattr(controller, "last", None) or {}
         if "lambda" in last:
             extra["lambda"].append(np.asarray(last["lambda"]))

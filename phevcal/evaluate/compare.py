@@ -1,0 +1,290 @@
+"""The strategy comparison (Table 5), the reward sweep (Table 4) and the disturbance test (Table 6).
+
+Every strategy drives the same cycle on the same plant (``PlantHandle.make``) from the same start
+(initial SOC, coolant and ambient temperature) and is scored by ``metrics.score_trace``.
+
+* ``dp``: DP on the plant's quasi-static representation (SOC the only state, coolant warm,
+  final SOC >= target), replayed in closed loop on the plant.
+* ``ecms``: constant lambda; by default the *offline-optimal constant lambda* of this cycle (the
+  charge-sustaining one, found on the quasi-static model with the cycle known: a batched sweep of
+  lambda over [0.3, 3] and linear interpolation of the final SOC to the target).
+* ``a-ecms``: PI lambda, (lambda0, Kp, Ki) tuned on the training cycle (aecms.tune) unless given.
+* ``rb``: the OEM rule-based strategy (phevcal.control.rule_based).
+* ``rl-ecms`` / ``rl``: trained agents (one record per seed), deterministic policy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from phevcal.control import _vehicle as V
+from phevcal.control.aecms import AECMSController, tune
+from phevcal.control.ecms import battery_power_grid_kw
+from phevcal.control.strategies import DPController, ECMSController, RuleBasedAdapter
+from phevcal.errors import PhevcalError
+from phevcal.evaluate import metrics as M
+from phevcal.evaluate.rollout import cycle_steps, default_demand_fn, rollout
+
+STRATEGIES = ("dp", "rl-ecms", "rl", "a-ecms", "rb", "ecms")
+DETERMINISTIC = ("dp", "a-ecms", "rb", "ecms")
+
+
+def parse_strategies(text: str) -> list[str]:
+    out = [s.strip().lower() for s in text.split(",") if s.strip()]
+    bad = [s for s in out if s not in STRATEGIES]
+    if bad or not out:
+        raise PhevcalError(f"unknown strategy {bad or text!r}", channel="--strategies",
+                           fix=f"use a comma-separated subset of {','.join(STRATEGIES)}")
+    return out
+
+
+def simulate_ecms_batch(ctrl, speed, accel, soc0_frac, batch, dt_s=1.0):
+    """Run a vectorised ECMS-type controller on the quasi-static model: (fuel_g (B,), soc_end (B,))."""
+    soc = np.full(batch, float(soc0_frac))
+    fuel = np.zeros(batch)
+    ctrl.reset()
+    for k in range(speed.size):
+        obs = {"veh_speed_mps": np.full(batch, speed[k]), "accel_mps2": np.full(batch, accel[k]), "soc_frac": soc}
+        ctrl.act(obs)
+        fuel += ctrl.last["fuel_rate_gps"] * dt_s
+        soc = soc + ctrl.last["soc_dot_per_s"] * dt_s
+    return fuel, soc
+
+
+def optimal_constant_lambda(veh, speed, accel, *, soc0_frac, soc_target_frac, dt_s=1.0, candidates=None,
+                            lambdas=None, grid=None, refine_rounds=2, refine_points=12):
+    """Offline-optimal constant lambda: the smallest lambda whose quasi-static run ends at or above the
+    target SOC (the final SOC grows with lambda). A batched sweep, then ``refine_rounds`` batched sweeps
+    of ``refine_points`` inside the bracket."""
+    lams = np.linspace(0.3, 3.0, 28) if lambdas is None else np.asarray(lambdas, float)
+    sweep = []
+
+    def run(ls):
+        ctrl = ECMSController(veh, ls, dt_s=dt_s, candidates=candidates, p_bat_grid_kw=grid)
+        f, s = simulate_ecms_batch(ctrl, speed, accel, soc0_frac, ls.size, dt_s)
+        sweep.extend(_sweep(ls, f, s))
+        return f, s
+
+    fuel, soc_end = run(lams)
+    above = soc_end >= soc_target_frac
+    if not above.any() or above[0]:
+        lam = float(lams[-1] if not above.any() else lams[0])
+        return {"lambda": lam, "in_range": bool(0.5 <= lam <= 2.0), "bracketed": False,
+                "final_soc_frac": float(soc_end[-1] if not above.any() else soc_end[0]), "sweep": sweep}
+    j = int(np.argmax(above))
+    lo, hi, s_hi = lams[j - 1], lams[j], soc_end[j]
+    for _ in range(refine_rounds):
+        ls = np.linspace(lo, hi, refine_points + 2)[1:-1]
+        _, s = run(ls)
+        ab = s >= soc_target_frac
+        if ab.any():
+            i = int(np.argmax(ab))
+            hi, s_hi = ls[i], s[i]
+            lo = ls[i - 1] if i > 0 else lo
+        else:
+            lo = ls[-1]
+    return {"lambda": float(hi), "in_range": bool(0.5 <= hi <= 2.0), "bracketed": True,
+            "final_soc_frac": float(s_hi), "bracket": [float(lo), float(hi)], "sweep": sweep}
+
+
+def _sweep(l, f, s):
+    return [{"lambda": float(a), "fuel_g": float(b), "final_soc_frac": float(c)} for a, b, c in zip(l, f, s)]
+
+
+def scoring_for(veh, soc_ref_frac) -> M.Scoring:
+    return M.Scoring(capacity_ah=V.capacity_ah(veh), nominal_voltage_v=V.nominal_voltage_v(veh),
+                     eta_ref=V.eta_ref(veh), soc_ref_frac=soc_ref_frac)
+
+
+def tune_aecms(handle, cycle_name, *, soc0_frac, soc_target_frac, dt_s=1.0, n_lam0=7, kp_values=None, ki_values=None):
+    from phevcal.cycles import load_cycle
+    cyc = load_cycle(cycle_name)
+    v, a = cycle_steps(cyc, dt_s)
+    sc = scoring_for(handle.veh, soc_target_frac)
+
+    def sim(ctrl, soc0):
+        ctrl.candidates = handle.candidates
+        return simulate_ecms_batch(ctrl, v, a, soc0, ctrl.pi.lam0.size if ctrl.pi.lam0.size > 1 else 1, dt_s)
+
+    def score(fuel_g, soc_end):
+        return np.array([M.soc_corrected_fuel_g(f, s, soc_target_frac, capacity_ah=sc.capacity_ah,
+                                                nominal_voltage_v=sc.nominal_voltage_v, eta_ref=sc.eta_ref)
+                         for f, s in zip(fuel_g, soc_end)])
+    res = tune(handle.veh, v, a, soc0_frac=soc0_frac, soc_ref_frac=soc_target_frac, dt_s=dt_s, n_lam0=n_lam0,
+               kp_values=kp_values, ki_values=ki_values, simulate=sim, score=score)
+    res["cycle"] = cyc.name
+    return res
+
+
+def _record(strategy, cycle, seed, trace, *, dt_s, distance_km, sc, extra=None):
+    r = {"strategy": strategy, "cycle": cycle, "seed": seed}
+    r.update(M.score_trace(trace, dt_s=dt_s, distance_km=distance_km, sc=sc))
+    if extra:
+        r.update(extra)
+    return r
+
+
+def _trace_from_env(env):
+    keys = ("fuel_rate_gps", "soc_frac", "eng_on", "bat_power_kw", "eng_power_kw", "unmet_power_kw",
+            "limit_violation")
+    out = {}
+    for k in keys:
+        vals = [np.asarray(o.get(k, 0.0)).reshape(-1)[0] for o in env.trace]
+        out[k] = np.asarray(vals)
+    return out
+
+
+def run_agent(policy, handle, speed, accel, demand, *, soc0_frac, soc_target_frac, coolant0_c, ambient_c, dt_s,
+              disturbance_pct=0.0, noise_seed=0):
+    from phevcal.env.envs import ConventionalRLEnv, ObservationNoise, RLECMSEnv
+    cfg = policy.manifest["config"]
+    cls = RLECMSEnv if policy.manifest["strategy"] == "rl-ecms" else ConventionalRLEnv
+    env = cls(handle.make(dt_s), handle.veh, speed, accel, demand_kw=demand, soc_target_frac=soc_target_frac,
+              tau=cfg["tau"], decision_s=cfg["decision_s"], candidates=handle.candidates, record=True,
+              coolant0_c=coolant0_c, ambient_c=ambient_c)
+    if policy.manifest["observation_dim"] != env.observation_space.shape[0]:
+        raise PhevcalError("agent's observation size differs from this environment's", channel="observation",
+                           fix="retrain the agent with this version of phevcal")
+    wrapped = ObservationNoise(env, disturbance_pct, seed=noise_seed) if disturbance_pct > 0 else env
+    obs, _ = wrapped.reset(options={"soc0_frac": soc0_frac})
+    acts = []
+    while True:
+        a = policy(obs)
+        acts.append(float(np.asarray(a).reshape(-1)[0]))
+        obs, _, term, trunc, _ = wrapped.step(a)
+        if term or trunc:
+            break
+    tr = _trace_from_env(env)
+    tr["action"] = np.asarray(acts)
+    return tr
+
+
+def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=0.34, coolant0_c=90.0,
+             ambient_c=25.0, dt_s=1.0, agents=None, disturbances=(), lam_ecms=None, aecms_params=None,
+             train_cycle="nedc", dp_soc_step_frac=0.001, dp_controls=161, dp_soc_band_frac=None, noise_seed=0,
+             log=None):
+    """Run every strategy; return {"results": [...], "summary": [...], "meta": {...}}."""
+    from phevcal.cycles import load_cycle
+    log = log or (lambda m: None)
+    veh = handle.veh
+    lo, hi = V.soc_limits(veh)
+    for name, val in (("initial SOC", soc0_frac), ("target SOC", soc_target_frac)):
+        if not lo <= val <= hi:
+            raise PhevcalError(f"{name} {val} outside the battery's SOC window [{lo}, {hi}]", channel="--soc0",
+                               fix=f"give a fraction within [{lo}, {hi}]")
+    cyc = load_cycle(cycle_name)
+    v, a = cycle_steps(cyc, dt_s)
+    demand = (handle.demand_fn or default_demand_fn(veh))(v, a)
+    dist_km = float(np.sum(v) * dt_s / 1000.0)
+    sc = scoring_for(veh, soc_target_frac)
+    grid = battery_power_grid_kw(veh)
+    meta = {"plant": handle.identity(), "cycle": cyc.name, "distance_km": dist_km, "dt_s": dt_s,
+            "soc0_frac": soc0_frac, "soc_target_frac": soc_target_frac, "coolant0_c": coolant0_c,
+            "ambient_c": ambient_c, "eta_ref": sc.eta_ref,
+            "soc_correction": "fuel_corr_g = fuel_g + (soc_ref - soc_end) * Q_Ah * U_nom_V * 3600 / (eta_ref * LHV_Jpg)"}
+    results = []
+
+    def plant_run(ctrl):
+        return rollout(handle.make(dt_s), ctrl, v, a, soc0_frac=soc0_frac, coolant0_c=coolant0_c,
+                       ambient_c=ambient_c, demand_kw=demand)
+
+    for strat in strategies:
+        if strat == "dp":
+            from phevcal.control import dp
+            log(f"dp: solving on {cyc.name} (SOC step {dp_soc_step_frac}, {dp_controls} controls)")
+            bounds = None
+            if dp_soc_band_frac is not None:   # DP's SOC grid limited to a band around the start/target SOC
+                bounds = (max(lo, min(soc0_frac, soc_target_frac) - dp_soc_band_frac),
+                          min(hi, max(soc0_frac, soc_target_frac) + dp_soc_band_frac))
+            sol = dp.solve(veh, v, a, dt_s=dt_s, soc0_frac=soc0_frac, soc_target_frac=soc_target_frac,
+                           soc_bounds=bounds,
+                           soc_step_frac=dp_soc_step_frac, n_controls=dp_controls, candidates=handle.candidates,
+                           soc_dot=handle.soc_dot)
+            tr = plant_run(DPController(sol))
+            results.append(_record("dp", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc,
+                                   extra={"dp_quasi_static_fuel_g": sol.fuel_from(soc0_frac),
+                                          "dp_kernel_wall_s": sol.wall_s}))
+        elif strat == "ecms":
+            if lam_ecms is None:
+                oc = optimal_constant_lambda(veh, v, a, soc0_frac=soc0_frac, soc_target_frac=soc_target_frac,
+                                             dt_s=dt_s, candidates=handle.candidates, grid=grid)
+                lam, extra = oc["lambda"], {"lambda": oc["lambda"], "lambda_source": "offline-optimal constant",
+                                            "lambda_in_range": oc["in_range"]}
+            else:
+                lam, extra = float(lam_ecms), {"lambda": float(lam_ecms), "lambda_source": "given"}
+            log(f"ecms: lambda = {lam:.3f}")
+            tr = plant_run(ECMSController(veh, lam, dt_s=dt_s, candidates=handle.candidates, p_bat_grid_kw=grid))
+            results.append(_record("ecms", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc, extra=extra))
+        elif strat == "a-ecms":
+            if aecms_params is None:
+                log(f"a-ecms: tuning (lambda0, Kp, Ki) on {train_cycle}")
+                tp = tune_aecms(handle, train_cycle, soc0_frac=soc_target_frac, soc_target_frac=soc_target_frac,
+                                dt_s=dt_s)
+                params = {k: tp[k] for k in ("lam0", "kp", "ki")}
+                src = f"tuned on {tp['cycle']} ({tp['n_configs']} configs, {tp['n_admissible']} admissible)"
+            else:
+                params, src = dict(aecms_params), "given"
+            ctrl = AECMSController(veh, params["lam0"], params["kp"], params["ki"], soc_ref_frac=soc_target_frac,
+                                   dt_s=dt_s, candidates=handle.candidates, p_bat_grid_kw=grid)
+            tr = plant_run(ctrl)
+            results.append(_record("a-ecms", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc,
+                                   extra={"aecms": params, "aecms_source": src}))
+        elif strat == "rb":
+            tr = plant_run(RuleBasedAdapter(veh, dt_s=dt_s, soc_target_frac=soc_target_frac))
+            results.append(_record("rb", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc))
+        else:  # rl-ecms / rl
+            pols = (agents or {}).get(strat) or []
+            if not pols:
+                raise PhevcalError(f"no trained '{strat}' agent for plant '{handle.ref}'", channel="--strategies",
+                                   fix=f"train one: phevcal train-agent --plant {handle.ref} --strategy {strat}, "
+                                       "or pass --agent NAME")
+            for pol in pols:
+                seed = pol.manifest["config"]["seed"]
+                kw = dict(soc0_frac=soc0_frac, soc_target_frac=soc_target_frac, coolant0_c=coolant0_c,
+                          ambient_c=ambient_c, dt_s=dt_s)
+                log(f"{strat}: agent seed {seed}")
+                tr0 = run_agent(pol, handle, v, a, demand, **kw)
+                base = _record(strat, cyc.name, seed, tr0, dt_s=dt_s, distance_km=dist_km, sc=sc,
+                               extra={"agent": pol.manifest.get("ref"), "tau": pol.manifest["config"]["tau"]})
+                results.append(base)
+                for pct in disturbances:
+                    trd = run_agent(pol, handle, v, a, demand, disturbance_pct=float(pct), noise_seed=noise_seed, **kw)
+                    rec = _record(strat, cyc.name, seed, trd, dt_s=dt_s, distance_km=dist_km, sc=sc,
+                                  extra={"agent": pol.manifest.get("ref"), "tau": pol.manifest["config"]["tau"],
+                                         "disturbance_pct": float(pct), "noise_seed": noise_seed})
+                    rec["ice_power_fluctuation_pct"] = M.ice_power_fluctuation_pct(trd["eng_power_kw"],
+                                                                                   tr0["eng_power_kw"])
+                    rec["fuel_change_pct"] = 100.0 * (rec["fuel_l"] - base["fuel_l"]) / base["fuel_l"] \
+                        if base["fuel_l"] > 0 else None
+                    results.append(rec)
+    M.savings_vs(results, "rb")
+    _ratio_to_dp(results)
+    return {"results": results, "summary": summarise(results), "meta": meta}
+
+
+def _ratio_to_dp(results):
+    dp = {r["cycle"]: r["corrected_fuel_l_per_100km"] for r in results if r["strategy"] == "dp"}
+    for r in results:
+        d = dp.get(r["cycle"])
+        r["ratio_to_dp"] = None if not d else r["corrected_fuel_l_per_100km"] / d
+
+
+def summarise(results):
+    """Mean and spread (sample std, min, max) over seeds per (strategy, cycle, disturbance)."""
+    groups: dict = {}
+    for r in results:
+        groups.setdefault((r["strategy"], r["cycle"], r.get("disturbance_pct")), []).append(r)
+    keys = ("final_soc_frac", "fuel_l", "fuel_l_per_100km", "corrected_fuel_l_per_100km", "engine_starts",
+            "electric_energy_kwh_per_100km", "fuel_savings_pct", "ice_power_fluctuation_pct", "fuel_change_pct")
+    out = []
+    for (s, c, d), rs in groups.items():
+        rec = {"strategy": s, "cycle": c, "disturbance_pct": d, "n": len(rs),
+               "seeds": [r["seed"] for r in rs]}
+        for k in keys:
+            vals = [r[k] for r in rs if r.get(k) is not None]
+            if vals:
+                arr = np.asarray(vals, float)
+                rec[k] = {"mean": float(arr.mean()), "std": float(arr.std(ddof=1)) if arr.size > 1 else 0.0,
+                          "min": float(arr.min()), "max": float(arr.max())}
+        out.append(rec)
+    return out
