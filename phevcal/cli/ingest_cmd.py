@@ -33,8 +33,11 @@ def command(
     as_json: bool = JSON_OPT,
 ):
     """Ingest dyno logs into a validated, versioned dataset."""
+    from phevcal.errors import PhevcalError
     from phevcal.ingest import IngestError, ingest
     from phevcal.tracking import Store
+
+    argv = ["phevcal", *sys.argv[1:]] if sys.argv else None
 
     started = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="microseconds")
     params = {"files": [str(f) for f in files], "name": name, "format": fmt, "mapping": mapping,
@@ -56,6 +59,14 @@ def command(
                     x for x in (p.get("channel") and f"channel '{p['channel']}':", p.get("rows") and f"{p['rows']}:",
                                 p["message"]) if x))
         raise
+    except PhevcalError:
+        raise  # bad input: nothing written, nothing recorded
+    except BaseException as e:  # Ctrl-C or a bug: nothing written (atomic), the run is recorded as such
+        status = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
+        with Store(db_path) as st:
+            st.record_run("ingest", params=params, argv=argv, started_at=started, status=status,
+                          error=f"{type(e).__name__}: {e}"[:2000])
+        raise
     for r in res.rejected:
         log(f"skipped (--skip-bad) {r['line']}")
     m = res.manifest
@@ -63,7 +74,7 @@ def command(
     try:
         metrics = dict(res.metrics)
         metrics["mb_per_s"] = metrics["bytes_in"] / 1e6 / metrics["seconds"] if metrics.get("seconds") else None
-        run_id = st.record_run("ingest", params=params, argv=["phevcal", *sys.argv[1:]] if sys.argv else None,
+        run_id = st.record_run("ingest", params=params, argv=argv,
                                input_hash=m["hash"], started_at=started, metrics=metrics,
                                artifacts=[("dataset", str(res.path), m["hash"])],
                                lineage=[(s["sha256"], s["path"], "source") for s in res.sources])

@@ -284,20 +284,22 @@ class Store:
 
     def record_run(self, stage: str, *, params: dict | None = None, argv=None, input_hash=None,
                    started_at: str | None = None, status: str = "finished", metrics: dict | None = None,
-                   artifacts=(), lineage=()) -> int:
+                   artifacts=(), lineage=(), error: str | None = None) -> int:
         """Record a whole run in one transaction (for stages that validate everything first, like
         ingest, so that a rejected input leaves the store untouched).
 
         ``artifacts``: iterable of ``(kind, path, sha256)``; ``lineage``: ``(sha256, path, kind)``.
         """
+        if status not in STATUSES or status == "running":
+            raise ValueError(f"status must be one of finished/failed/interrupted, not {status!r}")
         now = _now()
         with self._tx() as con:
             cur = con.execute(
-                "INSERT INTO runs(stage, argv, params, input_hash, status, started_at, ended_at, git_rev, host, pid)"
-                " VALUES (?,?,?,?,?,?,?,?,?,?)",
+                "INSERT INTO runs(stage, argv, params, input_hash, status, started_at, ended_at, git_rev, host, pid,"
+                " error) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
                 (stage, json.dumps([str(a) for a in (argv or [])]),
                  json.dumps(params or {}, sort_keys=True, default=str), input_hash, status,
-                 started_at or now, now, git_revision(), socket.gethostname(), os.getpid()))
+                 started_at or now, now, git_revision(), socket.gethostname(), os.getpid(), error))
             rid = int(cur.lastrowid)
             for k, v in (metrics or {}).items():
                 v = None if v is None else float(v)

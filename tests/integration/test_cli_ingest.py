@@ -181,3 +181,32 @@ def test_db_option(home, tmp_path):
     ingest_json(D3[0], "--name", "c", "--db", db)
     assert db.exists() and not (home / "phevcal.db").exists()
     assert len(json.loads(invoke("runs", "list", "--db", db, "--json").stdout)["runs"]) == 1
+
+
+def test_interrupted_ingest_is_recorded_and_writes_nothing(home, monkeypatch):
+    import phevcal.ingest.core as core
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(core, "_write_parquet", boom)
+    r = invoke("ingest", *D3, "--name", "camry")
+    assert r.exit_code != 0
+    assert not (home / "datasets").exists()
+    runs = json.loads(invoke("runs", "list", "--json").stdout)["runs"]
+    assert [(x["stage"], x["status"]) for x in runs] == [("ingest", "interrupted")]
+
+
+def test_two_ingest_processes_same_name(home, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PHEVCAL_HOME=str(home))
+    cmds = [[sys.executable, "-m", "phevcal.cli.main", "ingest", str(f), "--name", "camry", "--json"] for f in D3[:2]]
+    procs = [subprocess.Popen(c, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [o[1] for o in outs]
+    versions = sorted(json.loads(o[0])["version"] for o in outs)
+    assert versions == [1, 2]
+    assert len(json.loads(invoke("runs", "list", "--json").stdout)["runs"]) == 2
