@@ -53,9 +53,27 @@ _LINEAR = {
     "0/1": {"0/1": (1, 0), "bool": (1, 0), "-": (1, 0), "": (1, 0)},
 }
 
+# More spellings seen in dyno / ECU exports (added for ingest, issue #3; additive only).
+_MORE_ALIASES = {
+    "m/s": {"km/hr": (1 / 3.6, 0), "kmph": (1 / 3.6, 0), "mi/hr": (0.44704, 0), "ft/s": (0.3048, 0)},
+    "degc": {"deg_c": (1, 0), "degreesc": (1, 0), "degreec": (1, 0)},
+    "kpa": {"atm": (101.325, 0), "mmhg": (0.1333224, 0), "inhg": (3.386389, 0)},
+    "rpm": {"rev/min": (1, 0), "r/min": (1, 0), "min^-1": (1, 0), "rev/s": (60, 0), "rps": (60, 0)},
+    "g/s": {"g/h": (1 / 3600, 0), "kg/min": (1000 / 60, 0), "g/min": (1 / 60, 0)},
+    "deg": {"degrees": (1, 0), "degca": (1, 0), "°ca": (1, 0), "degcrk": (1, 0)},
+    "nm": {"n-m": (1, 0), "lbf-ft": (1.355818, 0), "lbfft": (1.355818, 0), "ft-lb": (1.355818, 0),
+           "ftlb": (1.355818, 0)},
+}
+for _canon, _aliases in _MORE_ALIASES.items():
+    for _a, _c in _aliases.items():
+        _LINEAR[_canon].setdefault(_a, _c)
+
 # Volumetric fuel flows need a density: canonical g/s = raw * scale * density_gpl.
 _FUEL_VOLUME_TO_L_PER_S = {"ccps": 1e-3, "cc/s": 1e-3, "cm^3/s": 1e-3, "cm3/s": 1e-3, "ml/s": 1e-3,
-                           "l/h": 1 / 3600, "l/s": 1.0}
+                           "l/h": 1 / 3600, "l/s": 1.0,
+                           # added for ingest (issue #3)
+                           "cm³/s": 1e-3, "ml/min": 1e-3 / 60, "l/min": 1 / 60, "cc/min": 1e-3 / 60,
+                           "gal/h": 3.785411784 / 3600}
 
 
 def _norm(u: str | None) -> str:

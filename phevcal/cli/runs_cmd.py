@@ -30,8 +30,7 @@ def list_(
         raise typer.BadParameter(f"--status must be one of {list(STATUSES)}")
     st = open_existing(db)
     runs = [] if st is None else st.list_runs(stage=stage, status=status, limit=limit or None)
-    keep = ("id", "stage", "status", "started_at", "ended_at", "input_hash", "git_rev", "host")
-    result = {"db": str(st.path) if st else str(db or ""), "runs": [{k: r[k] for k in keep} for r in runs]}
+    result = {"db": str(st.path) if st else str(db or ""), "runs": runs}
 
     def human(res):
         if not res["runs"]:

@@ -267,3 +267,15 @@ def test_interrupted_ingest_leaves_nothing(home, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         ingest([UDDS_D3], "camry")
     assert not home.exists()
+
+
+def test_units_added_for_ingest():
+    from phevcal import units as U
+
+    assert U.convert([36.0], "km/hr", "m/s")[0] == pytest.approx(10.0)
+    assert U.convert([1.0], "rev/s", "rpm")[0] == pytest.approx(60.0)
+    assert U.convert([60.0], "ml/min", "g/s", fuel_density_gpl=745.0)[0] == pytest.approx(0.745)
+    assert U.convert([1.0], "atm", "kPa")[0] == pytest.approx(101.325)
+    assert U.convert([212.0], "°F", "degC")[0] == pytest.approx(100.0)
+    with pytest.raises(PhevcalError, match="unknown unit"):
+        U.conversion("furlong/fortnight", "m/s")
