@@ -47,21 +47,22 @@ class LibraryConfig:
     max_products: int = 12                             # leading terms that are multiplied pairwise
 
 
+NEVER_S = 1.0e6  # a clock with no such event since the test start (as the plant's PlantState)
+
+
 def event_clocks(time_s: np.ndarray, eng_on: np.ndarray, mode: np.ndarray | None = None) -> dict:
-    """Clocks since the last event, in seconds. Before the first event of its kind a clock
-    counts from the test start (a test that begins with the engine running counts that as a
-    start). ``time_s`` is the time since the test start."""
+    """Clocks since the last event, in seconds, as the plant counts them: the engine running at
+    the first step counts as a start; before the first event of its kind a clock reads
+    ``NEVER_S`` plus the time since the test start. ``time_s`` becomes the time since the test start."""
     t = np.asarray(time_s, dtype=float)
     t = t - t[0]
     on = np.asarray(eng_on, dtype=float) > 0.5
 
     def since(events: np.ndarray) -> np.ndarray:
-        last = np.where(events, t, np.nan)
-        last[0] = t[0] if np.isnan(last[0]) else last[0]
-        last = pd.Series(last).ffill().to_numpy()
-        return t - last
+        last = pd.Series(np.where(events, t, np.nan)).ffill().to_numpy()
+        return np.where(np.isnan(last), NEVER_S + t, t - np.nan_to_num(last))
 
-    prev = np.r_[on[:1], on[:-1]]
+    prev = np.r_[False, on[:-1]]
     out = {"time_s": t,
            "t_since_engine_start_s": since(on & ~prev),
            "t_since_engine_stop_s": since(~on & prev)}
@@ -122,7 +123,8 @@ def build_library(frames: dict[str, pd.DataFrame], signals: list[str], cfg: Libr
 
     for s in signals:
         if s in EVENT_CLOCKS:
-            add(s, "linear")
+            if s == "time_s":  # a drift over the test; other clocks only decay (they read NEVER_S before an event)
+                add(s, "linear")
             taus = sorted(cfg.taus_s)
             for i, tau in enumerate(taus):
                 lo, hi = ladder(np.log(taus), i)

@@ -64,12 +64,13 @@ def _heldout(res, stage):
 
 
 def test_event_clocks_by_hand():
+    from phevcal.diagnose.library import NEVER_S
     t = np.arange(8.0)
     on = np.array([1, 1, 0, 0, 1, 1, 1, 0])
     c = event_clocks(t, on, mode=np.array([0, 0, 0, 1, 1, 2, 2, 2]))
     np.testing.assert_allclose(c["t_since_engine_start_s"], [0, 1, 2, 3, 0, 1, 2, 3])
-    np.testing.assert_allclose(c["t_since_engine_stop_s"], [0, 1, 0, 1, 2, 3, 4, 0])
-    np.testing.assert_allclose(c["t_since_mode_change_s"], [0, 1, 2, 0, 1, 0, 1, 2])
+    np.testing.assert_allclose(c["t_since_engine_stop_s"], [NEVER_S, NEVER_S + 1, 0, 1, 2, 3, 4, 0])
+    np.testing.assert_allclose(c["t_since_mode_change_s"], [NEVER_S, NEVER_S + 1, NEVER_S + 2, 0, 1, 0, 1, 2])
 
 
 def test_library_is_generic_and_loto_gain_by_hand():

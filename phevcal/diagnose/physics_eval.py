@@ -1,0 +1,204 @@
+"""The physics driven by the logged inputs, as an evaluator for :func:`phevcal.diagnose.core.diagnose`.
+
+Per test (resampled to the plant step by the ingest room's box average), the physics model of
+the plant's vehicle is evaluated along the *logged* operating point, and a declared effect enters
+exactly where the plant adds it (docs/CONTRACTS.md, effects):
+
+* **fuel** — model fuel rate at the logged engine speed and torque: the residual room's replay
+  (``phevcal.residual.replay``, m^a of Eq. 11) when it is installed, else the quasi-static map
+  m^q (``EngineMap.fuel_rate_gps``). ``fuel_rate_gps`` effects add to it while the engine runs.
+  The effect-state signal ``fuel_rate_gps`` is the model's value before effects (as in the plant).
+* **electrical** — model battery power from the logged machine operating points
+  (``MachineMap.elec_power_kw`` of MG1 and MG2) plus the vehicle's declared auxiliary load;
+  measured = bat_voltage_v × bat_current_a / 1000. ``elec_load_kw`` effects add to it.
+* **coolant** — the heat flow the thermal model misses needs the physics' coolant balance stepped
+  from the measured temperature; the physics room's thermal model is used when it exposes it
+  (``phevcal.physics.thermal``), otherwise the coolant target is reported as not available.
+
+Signals given to the candidate library are the logged channels that the plant also produces (the
+effect-state dict), derived ones (``eng_power_kw``, ``accel_mps2``, ``bat_power_kw``, ``eng_on``,
+``mode`` from the shifting drums) and the event clocks of :func:`phevcal.diagnose.library.event_clocks`.
+The target's own measurement is never a signal of its own residual.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from phevcal.diagnose.library import event_clocks
+from phevcal.diagnose.residuals import TargetData
+from phevcal.errors import PhevcalError
+from phevcal.units import RADPS_PER_RPM
+
+ENG_ON_RPM = 300.0        # engine counted as running above this speed (idle is ~800-1000 rpm)
+FUEL_ON_GPS = 0.05        # without an engine-speed channel: running while fuel flows above this
+HELDOUT_CYCLES = ("wltc", "wltc3b", "wltc_class3b")
+
+
+def _to_step(frame: pd.DataFrame, dt_s: float) -> pd.DataFrame:
+    from phevcal.ingest.resample import resample
+
+    cols = {c: frame[c].to_numpy(float) for c in frame.columns if frame[c].dtype.kind in "fiub"}
+    out, _ = resample(cols, 1.0 / float(dt_s))
+    return pd.DataFrame(out)
+
+
+def cycle_of(ds, tid: str) -> str | None:
+    rec = ds.test(tid)
+    c = rec.get("cycle")
+    if isinstance(c, dict):
+        c = c.get("cycle") or c.get("name")
+    if c:
+        return str(c).lower()
+    low = tid.lower()
+    for name in ("nedc", "udds", "hwfet", "us06", "wltc", "ftp75"):
+        if name in low:
+            return name
+    return None
+
+
+def signals_of(f: pd.DataFrame, dt_s: float) -> pd.DataFrame:
+    """Effect-state signals from a logged frame at the plant step."""
+    n = len(f)
+    out = {"time_s": f["time_s"].to_numpy(float) - float(f["time_s"].iloc[0]), "dt_s": np.full(n, dt_s)}
+    v = f["veh_speed_mps"].to_numpy(float)
+    out["veh_speed_mps"] = v
+    out["accel_mps2"] = np.gradient(v, dt_s) if n > 1 else np.zeros(n)
+    for c in ("eng_speed_rpm", "eng_torque_nm", "coolant_temp_c", "oil_temp_c", "ambient_temp_c",
+              "intake_temp_c", "soc_frac", "bat_current_a"):
+        if c in f.columns and np.isfinite(f[c].to_numpy(float)).all():
+            out[c] = f[c].to_numpy(float)
+    if "eng_speed_rpm" in out:
+        on = out["eng_speed_rpm"] > ENG_ON_RPM
+    elif "fuel_rate_gps" in f.columns:
+        on = f["fuel_rate_gps"].to_numpy(float) > FUEL_ON_GPS
+    else:
+        on = np.ones(n, bool)
+    out["eng_on"] = on.astype(float)
+    if "eng_speed_rpm" in out and "eng_torque_nm" in out:
+        out["eng_power_kw"] = out["eng_speed_rpm"] * out["eng_torque_nm"] * RADPS_PER_RPM / 1000.0
+    if "bat_current_a" in out and "bat_voltage_v" in f.columns:
+        out["bat_power_kw"] = f["bat_voltage_v"].to_numpy(float) * out["bat_current_a"] / 1000.0
+    mode = None
+    if "clutch_s1" in f.columns and "clutch_s2" in f.columns:
+        mode = np.round(f["clutch_s1"].to_numpy(float)) * 2 + np.round(f["clutch_s2"].to_numpy(float))
+        out["mode"] = mode
+    out.update(event_clocks(out["time_s"], out["eng_on"], mode))
+    return pd.DataFrame(out)
+
+
+def _aux_kw(vehicle) -> float:
+    for path in (("spec", "vehicle", "aux_load_kw"), ("vehicle", "aux_load_kw"), ("aux_load_kw",)):
+        o = vehicle
+        try:
+            for p in path:
+                o = o[p] if isinstance(o, dict) else getattr(o, p)
+            return float(o)
+        except (AttributeError, KeyError, TypeError):
+            continue
+    return 0.0
+
+
+def _model_fuel(vehicle, logged: pd.DataFrame, sig: pd.DataFrame, dt_s: float, start: dict) -> tuple[np.ndarray, str]:
+    try:  # the residual room's replay of the full physics (m^a), when installed
+        from phevcal.residual.replay import replay
+        sim = replay(vehicle, logged, dt_s=dt_s, start=start)
+        return sim["fuel_a_gps"].to_numpy(float) * sig["eng_on"].to_numpy(), "physics replay m^a (Eq. 11)"
+    except ImportError:
+        pass
+    em = vehicle.engine_map
+    q = np.asarray(em.fuel_rate_gps(sig["eng_speed_rpm"].to_numpy(), np.maximum(sig["eng_torque_nm"].to_numpy(), 0.0)), float)
+    return np.where(sig["eng_on"].to_numpy() > 0, q, 0.0), "quasi-static map m^q"
+
+
+def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant", "electrical"),
+                    heldout: list[str] | None = None, fuel_model=None, progress=None):
+    """Return ``(evaluate, info)``: ``evaluate(effects) -> {target: TargetData}`` over dataset ``ds``.
+
+    ``fuel_model(logged, signals) -> model fuel g/s`` replaces the vehicle's fuel model (e.g. a
+    conventional vehicle's road-load model on a speed-only log); ``heldout``: test ids kept out of
+    the fit (default: WLTC-like tests, else the last test).
+    """
+    say = progress or (lambda m: None)
+    tests = list(ds.tests)
+    if len(tests) < 2:
+        raise PhevcalError(f"dataset {getattr(ds, 'ref', ds)} has {len(tests)} test(s); the diagnosis "
+                           "cross-validates by whole tests", fix="give a dataset with at least three tests")
+    if heldout is None:
+        heldout = [t for t in tests if (cycle_of(ds, t) or "") in HELDOUT_CYCLES]
+        if not heldout or len(heldout) == len(tests):
+            heldout = tests[-1:]
+    fit = [t for t in tests if t not in heldout]
+    prepared, info = {}, {"targets": {}, "fit_tests": fit, "heldout_tests": list(heldout), "dt_s": dt_s}
+    for tid in tests:
+        logged = _to_step(ds.frame(tid), dt_s)
+        sig = signals_of(logged, dt_s)
+        prepared[tid] = (logged, sig)
+    # which targets the logs support
+    fuel_ok = all("fuel_rate_gps" in lg.columns and np.isfinite(lg["fuel_rate_gps"]).any() for lg, _ in prepared.values())
+    fuel_ok = fuel_ok and (fuel_model is not None or all({"eng_speed_rpm", "eng_torque_nm"} <= set(s.columns)
+                                                         for _, s in prepared.values()))
+    el_need = {"bat_voltage_v", "bat_current_a", "mot_speed_rpm", "mot_torque_nm", "gen_speed_rpm", "gen_torque_nm"}
+    el_ok = all(el_need <= set(lg.columns) for lg, _ in prepared.values())
+    base = {}
+    for tid, (logged, sig) in prepared.items():
+        b = {}
+        if "fuel" in targets and fuel_ok:
+            if fuel_model is not None:
+                b["fuel"] = (np.asarray(fuel_model(logged, sig), float), "user fuel model")
+            else:
+                st = {"coolant_temp_c": float(logged["coolant_temp_c"].iloc[0]) if "coolant_temp_c" in logged else 20.0}
+                b["fuel"] = _model_fuel(vehicle, logged, sig, dt_s, st)
+        if "electrical" in targets and el_ok:
+            p = (vehicle.mot_map.elec_power_kw(logged["mot_speed_rpm"].to_numpy(), logged["mot_torque_nm"].to_numpy())
+                 + vehicle.gen_map.elec_power_kw(logged["gen_speed_rpm"].to_numpy(), logged["gen_torque_nm"].to_numpy())
+                 + _aux_kw(vehicle))
+            b["electrical"] = (np.asarray(p, float), "machine maps + declared auxiliary load")
+        base[tid] = b
+    for t in targets:
+        have = all(t in b for b in base.values())
+        info["targets"][t] = {"available": have, "model": next(iter(base.values())).get(t, (None, None))[1] if have else None}
+    if "coolant" in targets:
+        info["targets"]["coolant"] = {"available": False,
+                                      "why": "needs the physics' coolant balance stepped from the measured "
+                                             "temperature (phevcal.physics.thermal), not available in this build"}
+    if not any(v["available"] for v in info["targets"].values()):
+        raise PhevcalError("the dataset's logs support none of the diagnosis targets",
+                           fix="fuel needs fuel_rate_gps with eng_speed_rpm and eng_torque_nm; electrical needs "
+                               "bat_voltage_v, bat_current_a and the machine speeds/torques")
+    say(f"[diagnose] targets: {', '.join(k for k, v in info['targets'].items() if v['available'])}; "
+        f"fit tests {fit}, held-out {heldout}")
+
+    def evaluate(effects) -> dict:
+        out = {}
+        for target in ("fuel", "electrical"):
+            if not info["targets"].get(target, {}).get("available"):
+                continue
+            frames = {}
+            key = "fuel_rate_gps" if target == "fuel" else "elec_load_kw"
+            for tid, (logged, sig) in prepared.items():
+                model0 = base[tid][target][0]
+                g = sig.copy()
+                if target == "fuel":
+                    g["fuel_rate_gps"] = model0           # effect-state: fuel before effects
+                    measured = logged["fuel_rate_gps"].to_numpy(float)
+                    mask = g["eng_on"].to_numpy()
+                else:
+                    measured = logged["bat_voltage_v"].to_numpy(float) * logged["bat_current_a"].to_numpy(float) / 1000.0
+                    mask = np.ones(len(g))
+                data = {c: g[c].to_numpy(float) for c in g.columns}
+                add = sum((e.series(data, dt_s) for e in effects if e.target == key), np.zeros(len(g)))
+                pred = model0 + add
+                g["residual"] = measured - pred
+                g["mask"] = mask
+                g["measured"], g["predicted"] = measured, pred
+                frames[tid] = g
+            exclude = ("bat_current_a", "bat_power_kw") if target == "electrical" else ()
+            out[target] = TargetData(target, frames, dt_s, exclude=exclude,
+                                     error_unit="g/s" if target == "fuel" else "kW",
+                                     fit_tests=list(fit), heldout_tests=list(heldout),
+                                     model_outputs=("fuel_rate_gps",) if target == "fuel" else ())
+        return out
+
+    return evaluate, info
