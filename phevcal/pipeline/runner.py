@@ -126,9 +126,15 @@ class Runner:
         missing = [dep for dep in step.needs if not plans[dep].outputs]
         # later steps in file order override earlier ones (diagnose's plant over fit-residual's)
         order = {s.name: i for i, s in enumerate(self.spec.steps)}
-        ups = {}
+        ups: dict[str, Artifact] = {}
         for dep in sorted(set(step.after) | set(step.needs), key=order.get):
-            ups.update(plans[dep].outputs)
+            for kind, a in plans[dep].outputs.items():
+                if kind == "agents" and kind in ups:     # agents of several training steps: all of them
+                    prev = ups[kind]
+                    ups[kind] = Artifact(kind, ",".join(x for x in (prev.ref, a.ref) if x), "",
+                                         sha256_json([prev.sha256, a.sha256]))
+                else:
+                    ups[kind] = a
         return ups, missing
 
     def _identity(self, step: StepSpec, ups: dict[str, Artifact]) -> dict:

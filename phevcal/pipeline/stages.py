@@ -298,7 +298,10 @@ class Stage:
         opts = command_options(self.command)
         for kind, opt in self.consumes.items():
             if kind in upstream and opt not in p and (kind not in self.optional_consumes or opt in opts):
-                p[opt] = upstream[kind].ref
+                ref = upstream[kind].ref
+                if not ref:
+                    continue
+                p[opt] = ref.split(",") if (opt in opts and getattr(opts[opt], "multiple", False)) else ref
         return [self.command] + build_argv(self.command, p, where)
 
     def check_params(self, params: dict, upstream_kinds, where: str = "") -> None:
@@ -520,7 +523,7 @@ STAGES: dict[str, Stage] = {s.uses: s for s in [
     AgentsStage("train-agent", "train-agent", consumes={"plant": "plant"}, produces=("agents",),
                 code=("control", "env", "plant", "physics", "cli/train_cmd.py"),
                 description="TD3 agents (RL-ECMS, conventional RL)"),
-    Stage("evaluate", "evaluate", consumes={"plant": "plant", "agents": "agents"},
+    Stage("evaluate", "evaluate", consumes={"plant": "plant", "agents": "agent"},
           optional_consumes=("agents",), produces=("evaluation",),
           code=("evaluate", "control", "env", "plant", "physics", "cli/evaluate_cmd.py"),
           description="strategy comparison (Tables 4-6)"),

@@ -67,6 +67,7 @@ def _html(data: ReportData, sections: list[Section], title: str, generated: str)
             b64 = base64.b64encode(fig.png).decode()
             parts.append(f"<figure><img data-figure='{esc(fig.name)}' alt='{esc(fig.caption)}' "
                          f"src='data:image/png;base64,{b64}'><figcaption>{esc(fig.caption)} "
+                         f"<br><span class='src'>Source: {esc(sec.source or 'see the run lineage')}</span> "
                          f"(PNG: figures/{esc(fig.name)}.png)</figcaption></figure>")
         parts.append("</section>")
     parts.append(f"<div id='render-check' data-total='?' data-ok='?'></div><script>{CHECK_JS}</script>")

@@ -31,6 +31,7 @@ class Section:
     missing: str = ""
     html: list[str] = field(default_factory=list)
     figures: list[Figure] = field(default_factory=list)
+    source: str = ""          # which data and plant version the section's figures came from
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -141,6 +142,7 @@ def dataset_section(data: ReportData) -> Section:
                            "fuel economy [L/100 km]", "warnings [count]"], rows))
     if tests:
         prov = provenance(st, data) + f"; dataset {r.get('name')}@v{r.get('version')}"
+        sec.source = sec.source or prov
         sec.figures.append(Figure("dataset_fuel", F.bars(
             [str(t.get("id"))[:28] for t in tests],
             {"fuel economy": [t.get("fuel_l_per_100km") for t in tests]},
@@ -162,6 +164,7 @@ def features_section(data: ReportData) -> Section:
         for r in _selections(st.result):
             target = r.get("target", st.name)
             prov = provenance(st, data)
+            sec.source = sec.source or prov
             tab = _records(r, "table")
             itype = r.get("importance_type", "gain")
             sec.html.append(f"<h3>{esc(target)} residual</h3>")
@@ -232,6 +235,7 @@ def residual_section(data: ReportData) -> Section:
         sec.missing = "The fit-residual run carries no comparison table."
         return sec
     prov = provenance(st, data)
+    sec.source = sec.source or prov
     pl = st.result.get("plant")
     if isinstance(pl, dict):
         sec.html.append(f"<p>Plant written: <b>{esc(pl.get('name'))}@v{esc(str(pl.get('version')).lstrip('v'))}</b>.</p>")
@@ -265,17 +269,26 @@ def residual_section(data: ReportData) -> Section:
                     title=f"Fig. {fig_no}: {target} MAE by model (test split, both modes)", provenance=prov),
                     f"Fig. {fig_no}: mean absolute error of the {target} models on the held-out test tests, "
                     "one step ahead (measured residual history) and free-running (own past predictions)."))
-    traces = _traces(st.result)
-    if traces:
-        sec.figures.append(Figure("fig15_traces", F.trajectories(
-            traces, [("coolant_temp_c", "coolant [°C]"), ("fuel_rate_gps", "fuel rate [g/s]"),
-                     ("eng_power_kw", "engine power [kW]"), ("soc_frac", "SOC [-]")],
-            title="Fig. 15: simulated vs measured", provenance=prov), "Fig. 15: corrected plant vs measured test."))
-    else:
+    stage_figs = embedded_figures(st, "fit-residual", prov)
+    sec.figures.extend(stage_figs)
+    if not any("15" in f.name for f in stage_figs):
         sec.html.append("<p class='note'>Fig. 15 (simulated vs measured traces): the fit-residual run "
-                        "recorded no traces.</p>")
+                        "recorded no trace figure.</p>")
     sec.filled = True
     return sec
+
+
+def embedded_figures(st: StepData, stage: str, prov: str) -> list[Figure]:
+    """PNG figures a stage drew itself and recorded in its result (``figures``: paths)."""
+    out = []
+    for p in (st.result or {}).get("figures") or []:
+        p = Path(str(p))
+        if p.suffix.lower() == ".png" and p.exists():
+            png = p.read_bytes()
+            if png[:8] == b"\x89PNG\r\n\x1a\n":
+                out.append(Figure(f"{stage}_{p.stem}", png,
+                                  f"{p.stem.replace('_', ' ')} — drawn by 'phevcal {stage}' ({prov})"))
+    return out
 
 
 # ------------------------------------------------------------------------------ 4. diagnosis
@@ -287,6 +300,7 @@ def diagnosis_section(data: ReportData) -> Section:
     effects = _records(st.result, "effects")
     errors = _records(st.result, "errors")
     prov = provenance(st, data)
+    sec.source = sec.source or prov
     if effects:
         rows = []
         for e in effects:
@@ -333,6 +347,7 @@ def learning_section(data: ReportData) -> Section:
     prov = None
     for st in steps:
         prov = prov or provenance(st, data)
+        sec.source = sec.source or prov
         for label, curve in _curves(st):
             curves[label].append(curve)
     if not curves:
@@ -377,12 +392,23 @@ def _curves(st: StepData):
 
 
 # ------------------------------------------------------------------------------ evaluate helpers
-def _eval_records(data: ReportData) -> list[tuple[StepData, dict]]:
+def _eval_records(data: ReportData, kind: str | None = None) -> list[tuple[StepData, dict]]:
+    """Evaluation records; ``kind``: 'comparison' (Table 5), 'tau' (Table 4), 'disturbance' (Table 6).
+
+    A step whose records hold more than one tau is a tau sweep; one with any disturbance level
+    above 0 is a disturbance test (its 0 % records are its reference); the others compare
+    strategies.
+    """
     out = []
     for st in data.by_stage("evaluate"):
-        if st.ok:
-            for r in _records(st.result, "results"):
-                out.append((st, r))
+        if not st.ok:
+            continue
+        recs = _records(st.result, "results")
+        dist = any((r.get("disturbance_pct") or 0) > 0 for r in recs)
+        taus = {float(r["tau"]) for r in recs if r.get("tau") is not None}
+        k = "disturbance" if dist else ("tau" if len(taus) > 1 else "comparison")
+        if kind is None or kind == k:
+            out += [(st, r) for r in recs]
     return out
 
 
@@ -401,8 +427,9 @@ def _pm(m, s, d=3):
 
 TABLE5 = [("final_soc_frac", "final SOC [-]"), ("fuel_l", "fuel [L]"), ("fuel_l_per_100km", "fuel economy [L/100 km]"),
           ("corrected_fuel_l_per_100km", "SOC-corrected fuel economy [L/100 km]"),
-          ("engine_starts", "engine starts [count]"), ("elec_kwh_per_100km", "electric energy [kWh/100 km]"),
-          ("unmet_demand_kwh", "unmet demand [kWh]"), ("limit_violations", "limit violations [count]")]
+          ("engine_starts", "engine starts [count]"),
+          ("electric_energy_kwh_per_100km", "electric energy [kWh/100 km]"),
+          ("unmet_demand_steps", "unmet-demand steps [count]"), ("limit_violation_steps", "limit-violation steps [count]")]
 
 
 def comparison_rows(recs: list[dict]) -> tuple[list[str], list[list]]:
@@ -433,7 +460,7 @@ def comparison_rows(recs: list[dict]) -> tuple[list[str], list[list]]:
 # ------------------------------------------------------------------------------ 6. Table 4
 def tau_section(data: ReportData) -> Section:
     sec = Section("tau", "Reward coefficient τ sweep (Table 4, Fig. 17)")
-    recs = [(st, r) for st, r in _eval_records(data) if r.get("tau") is not None and not r.get("disturbance_pct")]
+    recs = [(st, r) for st, r in _eval_records(data, "tau") if r.get("tau") is not None]
     if not recs:
         return not_yet(sec, "evaluate", data, "The τ sweep needs evaluation records that carry 'tau'.")
     st0 = recs[0][0]
@@ -446,6 +473,7 @@ def tau_section(data: ReportData) -> Section:
     rows = [[t] + [_pm(*_mean_sd([x.get(k) for x in by[t]])) for k, _ in cols] for t in taus]
     sec.html.append(table(["τ [-]"] + [lab for _, lab in cols], rows))
     prov = provenance(st0, data)
+    sec.source = sec.source or prov
     sec.figures.append(Figure("fig17_tau", F.lines(
         {"SOC-corrected fuel economy": (taus, [_mean_sd([x.get("corrected_fuel_l_per_100km") for x in by[t]])[0] for t in taus])},
         xlabel="τ [-]", ylabel="SOC-corrected fuel economy [L/100 km]", title="Fig. 17 / Table 4: τ sweep",
@@ -461,9 +489,7 @@ def tau_section(data: ReportData) -> Section:
 # ------------------------------------------------------------------------------ 7. Table 5
 def comparison_section(data: ReportData) -> Section:
     sec = Section("comparison", "Strategy comparison (Table 5, Fig. 18)")
-    recs = [(st, r) for st, r in _eval_records(data) if not r.get("disturbance_pct") and r.get("tau") is None]
-    if not recs:
-        recs = [(st, r) for st, r in _eval_records(data) if not r.get("disturbance_pct")]
+    recs = _eval_records(data, "comparison")
     if not recs:
         return not_yet(sec, "evaluate", data)
     st0 = recs[0][0]
@@ -473,6 +499,7 @@ def comparison_section(data: ReportData) -> Section:
     for st, _ in recs:
         traces.update(_traces(st.result))
     prov = provenance(st0, data)
+    sec.source = sec.source or prov
     if traces:
         sec.figures.append(Figure("fig18_trajectories", F.trajectories(
             traces, [("veh_speed_mps", "speed [m/s]"), ("soc_frac", "SOC [-]"), ("coolant_temp_c", "coolant [°C]"),
@@ -512,9 +539,10 @@ def operating_points_section(data: ReportData) -> Section:
         q = np.asarray(tr["eng_torque_nm"], float)
         on = (s > 100) & (q > 0)
         pts[name] = (s[on], q[on])
+    sec.source = provenance(st0, data) + "; map: vehicle paper_phev"
     sec.figures.append(Figure("fig20_operating_points", F.operating_points(
         veh.engine_map, pts, title="Fig. 20: engine operating points over the BSFC map",
-        provenance=provenance(st0, data) + "; map: vehicle paper_phev"),
+        provenance=sec.source),
         "Fig. 20: where each strategy runs the engine, over brake-specific fuel consumption contours [g/kWh]."))
     sec.filled = True
     return sec
@@ -523,17 +551,18 @@ def operating_points_section(data: ReportData) -> Section:
 # ------------------------------------------------------------------------------ 9. Table 6
 def disturbance_section(data: ReportData) -> Section:
     sec = Section("disturbance", "State disturbance (Table 6, Fig. 21)")
-    recs = [(st, r) for st, r in _eval_records(data) if r.get("disturbance_pct") is not None]
+    recs = [(st, r) for st, r in _eval_records(data, "disturbance")]
     if not recs:
         return not_yet(sec, "evaluate", data, "Table 6 needs evaluation records with 'disturbance_pct'.")
     by = defaultdict(list)
     for _, r in recs:
-        by[(r.get("strategy"), float(r["disturbance_pct"]))].append(r)
+        by[(r.get("strategy"), float(r.get("disturbance_pct") or 0.0))].append(r)
     cols = [("ice_power_fluctuation_pct", "ICE power fluctuation [%]"), ("final_soc_frac", "final SOC [-]"),
             ("fuel_l", "fuel [L]"), ("fuel_change_pct", "fuel change [%]")]
     rows = [[s, d] + [_pm(*_mean_sd([x.get(k) for x in v])) for k, _ in cols] for (s, d), v in sorted(by.items())]
     sec.html.append(table(["strategy", "disturbance [%]"] + [lab for _, lab in cols], rows))
     prov = provenance(recs[0][0], data)
+    sec.source = sec.source or prov
     for key, lab, fig in (("fuel_change_pct", "fuel change [%]", "fig21_fuel_change"),
                           ("ice_power_fluctuation_pct", "ICE power fluctuation [%]", "fig21_fluctuation")):
         series = {}
@@ -631,7 +660,7 @@ SECTIONS = [dataset_section, features_section, residual_section, diagnosis_secti
 
 def headline(data: ReportData) -> dict:
     """The demo's headline: Table 5 if there is an evaluation, else Table 2's test rows."""
-    recs = [r for st, r in _eval_records(data) if not r.get("disturbance_pct") and r.get("tau") is None]
+    recs = [r for st, r in _eval_records(data, "comparison")]
     if recs:
         heads, rows = comparison_rows(recs)
         return {"table": "Table 5 (strategy comparison)", "columns": heads,

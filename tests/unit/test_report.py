@@ -1,0 +1,96 @@
+"""The report: sections filled from the tracking store, plain 'no data yet' otherwise, figures
+that decode with content, a file that needs nothing from the network."""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from phevcal.cli.main import app
+from phevcal.report.build import build_report
+from phevcal.report.example import make_example_store
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory):
+    root = tmp_path_factory.mktemp("example")
+    st, prid = make_example_store(root)
+    info = build_report(st, pipeline_run=prid, out_dir=root / "report")
+    return root, st, prid, info
+
+
+def _png_std(data: bytes) -> float:
+    import matplotlib.image as mpimg
+    img = mpimg.imread(io.BytesIO(data), format="png")
+    return float(np.asarray(img)[..., :3].std())
+
+
+def test_every_section_filled_and_every_figure_has_content(example):
+    root, st, prid, info = example
+    assert [s["id"] for s in info["sections"]] == ["dataset", "features", "residual", "diagnosis", "learning",
+                                                   "tau", "comparison", "operating_points", "disturbance", "sil"]
+    assert all(s["filled"] for s in info["sections"]), [s for s in info["sections"] if not s["filled"]]
+    assert len(info["figures"]) >= 12
+    for f in info["figures"]:
+        data = Path(f).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n"
+        assert _png_std(data) > 0.02, f        # not a blank image
+
+
+def test_html_is_self_contained_with_units_and_provenance(example):
+    root, st, prid, info = example
+    html = Path(info["html"]).read_text()
+    assert not re.search(r"""(src|href)\s*=\s*['"]?(https?:)?//""", html)   # nothing fetched from anywhere
+    assert html.count("data:image/png;base64,") == len(info["figures"])
+    # every PNG beside the HTML is the same image as the embedded one
+    import base64
+    embedded = re.findall(r"data:image/png;base64,([A-Za-z0-9+/=]+)", html)
+    assert sorted(base64.b64decode(e) for e in embedded) == sorted(Path(f).read_bytes() for f in info["figures"])
+    for head in ("MAE [g/s]", "SOC-corrected fuel economy [L/100 km]", "distance [km]", "τ [-]",
+                 "fuel change [%]", "latency p99 [ms]"):
+        assert head in html, head
+    # every figure names the data and plant version it came from
+    assert "dataset example@v1" in html and "plant example@v2" in html
+    # the Table 5 ratios are computed from the records (rb 5.05 vs dp 4.6)
+    assert "1.098" in html
+
+
+def test_missing_stages_are_named_not_hidden(tmp_path, monkeypatch):
+    from phevcal.tracking import Store
+    monkeypatch.setenv("PHEVCAL_HOME", str(tmp_path))
+    st = Store(tmp_path / "phevcal.db")
+    prid = st.start_run("pipeline", {"pipeline": "p"}, [])
+    st.log_params(prid, {"steps": {"ingest": {"stage": "ingest", "status": "not_available", "run_id": None},
+                                   "fit": {"stage": "fit-residual", "status": "failed", "run_id": None}}})
+    st.finish_run(prid, "finished")
+    info = build_report(st, pipeline_run=prid, out_dir=tmp_path / "r")
+    by = {s["id"]: s for s in info["sections"]}
+    assert not any(s["filled"] for s in info["sections"])
+    assert "'phevcal ingest' is not built yet" in by["dataset"]["missing"]
+    assert "failed" in by["residual"]["missing"]
+    assert "no 'diagnose' stage" in by["diagnosis"]["missing"]
+    assert "No data yet" in Path(info["html"]).read_text()
+
+
+def test_report_cli_json_and_compare(example, monkeypatch):
+    root, st, prid, info = example
+    monkeypatch.setenv("PHEVCAL_HOME", str(root))
+    monkeypatch.setenv("PHEVCAL_DB", str(root / "phevcal.db"))
+    r = CliRunner().invoke(app, ["report", "--pipeline", "example", "--out", str(root / "r2"), "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["pipeline_run"] == prid and doc["sections_filled"] == 10
+    assert doc["headline"]["table"].startswith("Table 5")
+    assert st.list_runs(stage="report")[0]["id"] == doc["run_id"]        # the report run is recorded
+    r = CliRunner().invoke(app, ["report", "--pipeline", "nope"])
+    assert r.exit_code != 0 and "no pipeline run of pipeline 'nope'" in r.stderr
+    r = CliRunner().invoke(app, ["report", "--compare", f"{prid},{prid}", "--json"])
+    assert r.exit_code == 0, r.output
+    rows = json.loads(r.stdout)["metrics"]
+    assert rows and all(x["diff"] in (0, None) for x in rows)
