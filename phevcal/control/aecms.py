@@ -56,8 +56,9 @@ class AECMSController:
     name = "a-ecms"
 
     def __init__(self, veh, lam0=1.0, kp=5.0, ki=0.1, *, soc_ref_frac=None, dt_s=1.0, p_bat_grid_kw=None,
-                 candidates=None):
+                 candidates=None, cycle_candidates=None):
         self.veh = veh
+        self.cc = cycle_candidates
         self.pi = PILambda(lam0, kp, ki, V.soc_target(veh) if soc_ref_frac is None else soc_ref_frac, dt_s)
         self.grid = battery_power_grid_kw(veh) if p_bat_grid_kw is None else np.asarray(p_bat_grid_kw, float)
         self.candidates = candidates
@@ -70,6 +71,11 @@ class AECMSController:
 
     def act(self, obs):
         lam = self.pi(obs["soc_frac"])
+        if self.cc is not None:   # known route: precomputed candidates of this step
+            o = self.cc.split(int(obs["t_index"]), obs["soc_frac"], lam)
+            o["lambda"] = lam
+            self.last = o
+            return o["p_bat_req_kw"], o["mode"]
         o = ecms_split(self.veh, obs["veh_speed_mps"], obs["accel_mps2"], obs["soc_frac"], lam,
                        p_bat_grid_kw=self.grid, dt_s=self.dt_s, candidates=self.candidates)
         o["lambda"] = lam
@@ -78,7 +84,7 @@ class AECMSController:
 
 
 def tune(veh, speed_mps, accel_mps2, *, soc0_frac, soc_ref_frac, dt_s=1.0, n_lam0=7, kp_values=None,
-         ki_values=None, soc_tol_frac=0.01, simulate=None, score=None):
+         ki_values=None, soc_tol_frac=0.01, simulate=None, score=None, cycle_candidates=None):
     """Grid search of (lambda0, Kp, Ki) on one cycle as one batched rollout.
 
     ``simulate(controller, soc0) -> (fuel_g (B,), soc_end (B,))`` runs the batch (default: the
@@ -92,7 +98,7 @@ def tune(veh, speed_mps, accel_mps2, *, soc0_frac, soc_ref_frac, dt_s=1.0, n_lam
         if vals.min() < lo or vals.max() > hi:
             raise ValueError(f"{name} values {vals} outside the paper's range [{lo}, {hi}]")
     L, P, I = (x.ravel() for x in np.meshgrid(lam0s, kps, kis, indexing="ij"))
-    ctrl = AECMSController(veh, L, P, I, soc_ref_frac=soc_ref_frac, dt_s=dt_s)
+    ctrl = AECMSController(veh, L, P, I, soc_ref_frac=soc_ref_frac, dt_s=dt_s, cycle_candidates=cycle_candidates)
     fuel_g, soc_end = simulate(ctrl, soc0_frac)
     corr = score(fuel_g, soc_end)
     ok = np.abs(soc_end - soc_ref_frac) <= soc_tol_frac

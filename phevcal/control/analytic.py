@@ -44,6 +44,10 @@ def soc_dot_per_s(p_bat_kw, soc_frac):
     return -np.asarray(p_bat_kw, float) * 1000.0 / (345.0 * 85.0 * 3600.0) + 0.0 * np.asarray(soc_frac, float)
 
 
+def power_feasible(p_bat_kw, soc_frac):
+    return np.abs(np.asarray(p_bat_kw, float)) <= P_BAT_MAX_KW + 1e-9 + 0.0 * np.asarray(soc_frac, float)
+
+
 def evaluate_candidates(veh, speed_mps, accel_mps2, p_bat_kw, soc_frac):
     p_dem = demand_kw(speed_mps, accel_mps2)
     p_req = np.asarray(p_bat_kw, float)

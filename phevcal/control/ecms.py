@@ -89,3 +89,74 @@ def ecms_split(veh, speed_mps, accel_mps2, soc_frac, lam, *, p_bat_grid_kw=None,
         arr = np.broadcast_to(c[key], shape)
         out[key] = arr[r, idx]
     return out
+
+
+class CycleCandidates:
+    """The candidates of every step of a *known* trace, evaluated once (arrays (T, K)) at a nominal SOC.
+
+    Valid because the engine side of a candidate does not depend on SOC; the SOC rate of each
+    candidate is recomputed at the actual SOC (battery Eq. 21) at decision time, and the battery's
+    SOC-dependent power limit is re-checked. ``split(k, soc, lam)`` then costs microseconds instead
+    of a kernel call; a test checks it picks the same candidate as ``ecms_split``.
+    """
+
+    def __init__(self, veh, speed_mps, accel_mps2, *, p_bat_grid_kw=None, soc_nominal_frac=0.34, candidates=None,
+                 soc_dot=None, power_feasible=None, dt_s=1.0, soc_bounds=None, eta_ref=None):
+        if candidates is None:
+            from phevcal.physics.quasi_static import evaluate_candidates as candidates
+        if soc_dot is None or power_feasible is None:
+            from phevcal.physics import battery as _b
+            soc_dot = soc_dot or (lambda p, s: _b.soc_dot_per_s(veh.battery, p, s))
+            power_feasible = power_feasible or (lambda p, s: _b.power_feasible(veh.battery, p, s))
+        self.soc_dot, self.power_feasible = soc_dot, power_feasible
+        self.grid = battery_power_grid_kw(veh) if p_bat_grid_kw is None else np.asarray(p_bat_grid_kw, float)
+        v = np.asarray(speed_mps, float)[:, None]
+        a = np.asarray(accel_mps2, float)[:, None]
+        c = candidates(veh, v, a, self.grid[None, :], np.full_like(v, soc_nominal_frac))
+        shape = (v.shape[0], self.grid.size)
+        self.c = {k: np.ascontiguousarray(np.broadcast_to(c[k], shape)) for k in
+                  ("fuel_rate_gps", "p_bat_kw", "mode", "eng_power_kw", "feasible")}
+        self.eta_ref = V.eta_ref(veh) if eta_ref is None else eta_ref
+        self.lo, self.hi = soc_bounds if soc_bounds is not None else V.soc_limits(veh)
+        self.dt_s = float(dt_s)
+
+    def _ok(self, k, soc):
+        c = self.c
+        pb = c["p_bat_kw"][k][None, :]
+        sd = np.asarray(self.soc_dot(pb, soc[:, None]), float)
+        s_next = soc[:, None] + sd * self.dt_s
+        ok = c["feasible"][k][None, :] & np.asarray(self.power_feasible(pb, soc[:, None]), bool)
+        ok &= ~((s_next < self.lo) & (sd < 0)) & ~((s_next > self.hi) & (sd > 0))
+        return pb, sd, ok
+
+    def _pick(self, k, i, sd, ok):
+        c = self.c
+        r = np.arange(i.size)
+        return {"index": i, "p_bat_req_kw": self.grid[i], "p_bat_kw": c["p_bat_kw"][k, i], "mode": c["mode"][k, i],
+                "eng_power_kw": c["eng_power_kw"][k, i], "fuel_rate_gps": c["fuel_rate_gps"][k, i],
+                "soc_dot_per_s": sd[r, i], "feasible": ok.any(axis=1)}
+
+    def split(self, k: int, soc_frac, lam) -> dict:
+        """ECMS decision at step ``k`` for SOC(s) ``soc_frac`` and lambda(s) ``lam`` (arrays (B,) out)."""
+        soc = np.atleast_1d(np.asarray(soc_frac, float))
+        lam = np.atleast_1d(np.asarray(lam, float))
+        b = max(soc.size, lam.size)
+        soc, lam = np.broadcast_to(soc, (b,)), np.broadcast_to(lam, (b,))
+        pb, sd, ok = self._ok(k, soc)
+        h = hamiltonian_gps(self.c["fuel_rate_gps"][k][None, :], pb, lam[:, None], self.eta_ref)
+        fallback = np.argmin(np.where(self.c["feasible"][k], pb[0], pb[0] + 1e9))
+        i = np.where(ok.any(axis=1), np.argmin(np.where(ok, h, _INF), axis=1), fallback)
+        out = self._pick(k, i, sd, ok)
+        out["h_gps"] = h[np.arange(b), i]
+        return out
+
+    def nearest_engine_power(self, k: int, soc_frac, p_eng_kw) -> dict:
+        """Conventional RL's action: the feasible candidate whose engine power is nearest ``p_eng_kw``."""
+        soc = np.atleast_1d(np.asarray(soc_frac, float))
+        pe = np.atleast_1d(np.asarray(p_eng_kw, float))
+        b = max(soc.size, pe.size)
+        soc, pe = np.broadcast_to(soc, (b,)), np.broadcast_to(pe, (b,))
+        pb, sd, ok = self._ok(k, soc)
+        d = np.abs(self.c["eng_power_kw"][k][None, :] - pe[:, None])
+        i = np.argmin(np.where(ok, d, d + 1e9), axis=1)
+        return self._pick(k, i, sd, ok)

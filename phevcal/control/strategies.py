@@ -15,8 +15,9 @@ class ECMSController:
 
     name = "ecms"
 
-    def __init__(self, veh, lam=1.0, *, dt_s=1.0, p_bat_grid_kw=None, candidates=None):
+    def __init__(self, veh, lam=1.0, *, dt_s=1.0, p_bat_grid_kw=None, candidates=None, cycle_candidates=None):
         self.veh, self.lam, self.dt_s, self.candidates = veh, lam, float(dt_s), candidates
+        self.cc = cycle_candidates
         self.grid = battery_power_grid_kw(veh) if p_bat_grid_kw is None else np.asarray(p_bat_grid_kw, float)
         self.last = {}
 
@@ -24,8 +25,11 @@ class ECMSController:
         return self
 
     def act(self, obs):
-        o = ecms_split(self.veh, obs["veh_speed_mps"], obs["accel_mps2"], obs["soc_frac"], self.lam,
-                       p_bat_grid_kw=self.grid, dt_s=self.dt_s, candidates=self.candidates)
+        if self.cc is not None:   # known route: precomputed candidates of this step
+            o = self.cc.split(int(obs["t_index"]), obs["soc_frac"], self.lam)
+        else:
+            o = ecms_split(self.veh, obs["veh_speed_mps"], obs["accel_mps2"], obs["soc_frac"], self.lam,
+                           p_bat_grid_kw=self.grid, dt_s=self.dt_s, candidates=self.candidates)
         o["lambda"] = np.broadcast_to(np.asarray(self.lam, float), o["p_bat_kw"].shape)
         self.last = o
         return o["p_bat_req_kw"], o["mode"]

@@ -71,7 +71,8 @@ def make_env(strategy, plant_handle, cycle_name, *, tau, decision_s=1.0, dt_s=1.
     plant = plant_handle.make(dt_s)
     cls = RLECMSEnv if strategy == "rl-ecms" else ConventionalRLEnv
     kw = dict(soc_target_frac=soc_target_frac, tau=tau, decision_s=decision_s, soc0_spread_frac=soc0_spread_frac,
-              candidates=plant_handle.candidates)
+              candidates=plant_handle.candidates, soc_dot=plant_handle.soc_dot,
+              power_feasible=plant_handle.power_feasible)
     if plant_handle.demand_fn is not None:
         kw["demand_kw"] = plant_handle.demand_fn(v, a)
     return cls(plant, plant_handle.veh, v, a, **kw)

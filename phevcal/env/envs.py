@@ -41,8 +41,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from phevcal.control.ecms import LAMBDA_MAX, LAMBDA_MIN, battery_power_grid_kw, ecms_split
-from phevcal.control.strategies import split_for_engine_power
+from phevcal.control.ecms import LAMBDA_MAX, LAMBDA_MIN, CycleCandidates, battery_power_grid_kw
 from phevcal.units import GASOLINE_DENSITY_GPL
 
 TAU_RANGE = (0.0, 20.0)
@@ -53,7 +52,8 @@ class _PlantEnv(gym.Env):
 
     def __init__(self, plant, veh, speed_mps, accel_mps2, *, demand_kw=None, soc_target_frac=0.34, tau=3.0,
                  decision_s=1.0, soc0_spread_frac=0.0, reward_scale=1000.0, candidates=None, p_bat_grid_kw=None,
-                 coolant0_c=90.0, ambient_c=25.0, record=False):
+                 coolant0_c=90.0, ambient_c=25.0, record=False, soc_dot=None, power_feasible=None,
+                 cycle_candidates=None):
         if not TAU_RANGE[0] <= tau <= TAU_RANGE[1]:
             raise ValueError(f"tau {tau} outside {TAU_RANGE}")
         self.plant, self.veh = plant, veh
@@ -71,8 +71,12 @@ class _PlantEnv(gym.Env):
         self.tau = float(tau)
         self.spread = float(soc0_spread_frac)
         self.reward_scale = float(reward_scale)
-        self.candidates = candidates
         self.grid = battery_power_grid_kw(veh) if p_bat_grid_kw is None else np.asarray(p_bat_grid_kw, float)
+        # the route is known: the ECMS candidates of every step are evaluated once (CycleCandidates)
+        self.cc = cycle_candidates or CycleCandidates(veh, self.speed, self.accel, p_bat_grid_kw=self.grid,
+                                                      soc_nominal_frac=soc_target_frac, candidates=candidates,
+                                                      soc_dot=soc_dot, power_feasible=power_feasible,
+                                                      dt_s=self.dt_s)
         self.coolant0_c, self.ambient_c = coolant0_c, ambient_c
         self.dist_total_m = float(np.sum(self.speed) * self.dt_s)
         self.dist_rem_m = np.cumsum((self.speed * self.dt_s)[::-1])[::-1]
@@ -169,8 +173,7 @@ class RLECMSEnv(_PlantEnv):
         lam = float(np.clip(np.asarray(action, float).reshape(-1)[0], LAMBDA_MIN, LAMBDA_MAX))
 
         def split(k):
-            o = ecms_split(self.veh, self.speed[k], self.accel[k], self._soc(), lam, p_bat_grid_kw=self.grid,
-                           dt_s=self.dt_s, candidates=self.candidates)
+            o = self.cc.split(k, self._soc(), lam)
             return float(o["p_bat_req_kw"][0]), int(o["mode"][0]), {"lambda": lam}
 
         r, term, info = self._advance(split)
@@ -199,8 +202,7 @@ class ConventionalRLEnv(_PlantEnv):
         pe = float(np.clip(np.asarray(action, float).reshape(-1)[0], 0.0, self.p_eng_max_kw))
 
         def split(k):
-            o = split_for_engine_power(self.veh, self.speed[k], self.accel[k], self._soc(), pe,
-                                       p_bat_grid_kw=self.grid, candidates=self.candidates, dt_s=self.dt_s)
+            o = self.cc.nearest_engine_power(k, self._soc(), pe)
             return float(o["p_bat_req_kw"][0]), int(o["mode"][0]), {"p_eng_req_kw": pe}
 
         r, term, info = self._advance(split)

@@ -44,7 +44,8 @@ def simulate_ecms_batch(ctrl, speed, accel, soc0_frac, batch, dt_s=1.0):
     fuel = np.zeros(batch)
     ctrl.reset()
     for k in range(speed.size):
-        obs = {"veh_speed_mps": np.full(batch, speed[k]), "accel_mps2": np.full(batch, accel[k]), "soc_frac": soc}
+        obs = {"t_index": k, "veh_speed_mps": np.full(batch, speed[k]), "accel_mps2": np.full(batch, accel[k]),
+               "soc_frac": soc}
         ctrl.act(obs)
         fuel += ctrl.last["fuel_rate_gps"] * dt_s
         soc = soc + ctrl.last["soc_dot_per_s"] * dt_s
@@ -52,7 +53,7 @@ def simulate_ecms_batch(ctrl, speed, accel, soc0_frac, batch, dt_s=1.0):
 
 
 def optimal_constant_lambda(veh, speed, accel, *, soc0_frac, soc_target_frac, dt_s=1.0, candidates=None,
-                            lambdas=None, grid=None, refine_rounds=2, refine_points=12):
+                            lambdas=None, grid=None, refine_rounds=2, refine_points=12, cycle_candidates=None):
     """Offline-optimal constant lambda: the smallest lambda whose quasi-static run ends at or above the
     target SOC (the final SOC grows with lambda). A batched sweep, then ``refine_rounds`` batched sweeps
     of ``refine_points`` inside the bracket."""
@@ -60,7 +61,8 @@ def optimal_constant_lambda(veh, speed, accel, *, soc0_frac, soc_target_frac, dt
     sweep = []
 
     def run(ls):
-        ctrl = ECMSController(veh, ls, dt_s=dt_s, candidates=candidates, p_bat_grid_kw=grid)
+        ctrl = ECMSController(veh, ls, dt_s=dt_s, candidates=candidates, p_bat_grid_kw=grid,
+                              cycle_candidates=cycle_candidates)
         f, s = simulate_ecms_batch(ctrl, speed, accel, soc0_frac, ls.size, dt_s)
         sweep.extend(_sweep(ls, f, s))
         return f, s
@@ -102,8 +104,9 @@ def tune_aecms(handle, cycle_name, *, soc0_frac, soc_target_frac, dt_s=1.0, n_la
     v, a = cycle_steps(cyc, dt_s)
     sc = scoring_for(handle.veh, soc_target_frac)
 
+    cc = handle.cycle_candidates(v, a, soc_nominal_frac=soc_target_frac, dt_s=dt_s)
+
     def sim(ctrl, soc0):
-        ctrl.candidates = handle.candidates
         return simulate_ecms_batch(ctrl, v, a, soc0, ctrl.pi.lam0.size if ctrl.pi.lam0.size > 1 else 1, dt_s)
 
     def score(fuel_g, soc_end):
@@ -111,7 +114,7 @@ def tune_aecms(handle, cycle_name, *, soc0_frac, soc_target_frac, dt_s=1.0, n_la
                                                 nominal_voltage_v=sc.nominal_voltage_v, eta_ref=sc.eta_ref)
                          for f, s in zip(fuel_g, soc_end)])
     res = tune(handle.veh, v, a, soc0_frac=soc0_frac, soc_ref_frac=soc_target_frac, dt_s=dt_s, n_lam0=n_lam0,
-               kp_values=kp_values, ki_values=ki_values, simulate=sim, score=score)
+               kp_values=kp_values, ki_values=ki_values, simulate=sim, score=score, cycle_candidates=cc)
     res["cycle"] = cyc.name
     return res
 
@@ -141,6 +144,7 @@ def run_agent(policy, handle, speed, accel, demand, *, soc0_frac, soc_target_fra
     cls = RLECMSEnv if policy.manifest["strategy"] == "rl-ecms" else ConventionalRLEnv
     env = cls(handle.make(dt_s), handle.veh, speed, accel, demand_kw=demand, soc_target_frac=soc_target_frac,
               tau=cfg["tau"], decision_s=cfg["decision_s"], candidates=handle.candidates, record=True,
+              soc_dot=handle.soc_dot, power_feasible=handle.power_feasible,
               coolant0_c=coolant0_c, ambient_c=ambient_c)
     if policy.manifest["observation_dim"] != env.observation_space.shape[0]:
         raise PhevcalError("agent's observation size differs from this environment's", channel="observation",
@@ -178,6 +182,7 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
     dist_km = float(np.sum(v) * dt_s / 1000.0)
     sc = scoring_for(veh, soc_target_frac)
     grid = battery_power_grid_kw(veh)
+    cc = handle.cycle_candidates(v, a, p_bat_grid_kw=grid, soc_nominal_frac=soc0_frac, dt_s=dt_s)
     meta = {"plant": handle.identity(), "cycle": cyc.name, "distance_km": dist_km, "dt_s": dt_s,
             "soc0_frac": soc0_frac, "soc_target_frac": soc_target_frac, "coolant0_c": coolant0_c,
             "ambient_c": ambient_c, "eta_ref": sc.eta_ref,
@@ -207,13 +212,15 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
         elif strat == "ecms":
             if lam_ecms is None:
                 oc = optimal_constant_lambda(veh, v, a, soc0_frac=soc0_frac, soc_target_frac=soc_target_frac,
-                                             dt_s=dt_s, candidates=handle.candidates, grid=grid)
+                                             dt_s=dt_s, candidates=handle.candidates, grid=grid,
+                                             cycle_candidates=cc)
                 lam, extra = oc["lambda"], {"lambda": oc["lambda"], "lambda_source": "offline-optimal constant",
                                             "lambda_in_range": oc["in_range"]}
             else:
                 lam, extra = float(lam_ecms), {"lambda": float(lam_ecms), "lambda_source": "given"}
             log(f"ecms: lambda = {lam:.3f}")
-            tr = plant_run(ECMSController(veh, lam, dt_s=dt_s, candidates=handle.candidates, p_bat_grid_kw=grid))
+            tr = plant_run(ECMSController(veh, lam, dt_s=dt_s, candidates=handle.candidates, p_bat_grid_kw=grid,
+                                          cycle_candidates=cc))
             results.append(_record("ecms", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc, extra=extra))
         elif strat == "a-ecms":
             if aecms_params is None:
@@ -225,7 +232,7 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
             else:
                 params, src = dict(aecms_params), "given"
             ctrl = AECMSController(veh, params["lam0"], params["kp"], params["ki"], soc_ref_frac=soc_target_frac,
-                                   dt_s=dt_s, candidates=handle.candidates, p_bat_grid_kw=grid)
+                                   dt_s=dt_s, candidates=handle.candidates, p_bat_grid_kw=grid, cycle_candidates=cc)
             tr = plant_run(ctrl)
             results.append(_record("a-ecms", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc,
                                    extra={"aecms": params, "aecms_source": src}))

@@ -33,6 +33,13 @@ class PlantHandle:
     candidates: Callable | None = None     # quasi-static kernel; None = phevcal.physics.quasi_static
     demand_fn: Callable | None = None      # (speed, accel) -> wheel demand kW; None = physics road load
     soc_dot: Callable | None = None        # (p_bat_kw, soc_frac) -> 1/s; None = phevcal.physics.battery (Eq. 21)
+    power_feasible: Callable | None = None  # (p_bat_kw, soc_frac) -> bool; None = phevcal.physics.battery
+
+    def cycle_candidates(self, speed_mps, accel_mps2, *, p_bat_grid_kw=None, soc_nominal_frac=0.34, dt_s=1.0):
+        from phevcal.control.ecms import CycleCandidates
+        return CycleCandidates(self.veh, speed_mps, accel_mps2, p_bat_grid_kw=p_bat_grid_kw,
+                               soc_nominal_frac=soc_nominal_frac, candidates=self.candidates, soc_dot=self.soc_dot,
+                               power_feasible=self.power_feasible, dt_s=dt_s)
 
     def make(self, dt_s: float = 1.0):
         return self.factory(dt_s)

@@ -50,3 +50,22 @@ def test_soc_bounds_forbid_discharge_at_minimum():
     veh = analytic.vehicle()
     out = ecms_split(veh, 15.0, 0.3, 0.2, 0.5, candidates=analytic.evaluate_candidates)
     assert out["p_bat_kw"][0] <= 0.0 and out["eng_power_kw"][0] > 0
+
+
+def test_cycle_candidates_pick_what_the_live_kernel_picks():
+    from phevcal.control.ecms import CycleCandidates
+    from phevcal.cycles import load_cycle
+    from phevcal.evaluate.rollout import cycle_steps
+    veh = analytic.vehicle()
+    v, a = cycle_steps(load_cycle("nedc"))
+    grid = battery_power_grid_kw(veh, 41)
+    cc = CycleCandidates(veh, v, a, p_bat_grid_kw=grid, soc_nominal_frac=0.5, candidates=analytic.evaluate_candidates,
+                         soc_dot=analytic.soc_dot_per_s, power_feasible=analytic.power_feasible)
+    rng = np.random.default_rng(1)
+    ks = rng.integers(0, v.size, 50)
+    socs = rng.uniform(0.21, 0.79, 50)
+    lams = rng.uniform(0.5, 2.0, 50)
+    live = ecms_split(veh, v[ks], a[ks], socs, lams, p_bat_grid_kw=grid, candidates=analytic.evaluate_candidates)
+    for j, k in enumerate(ks):
+        o = cc.split(int(k), socs[j], lams[j])
+        assert np.isclose(o["h_gps"][0], live["h_gps"][j]) and o["mode"][0] == live["mode"][j]

@@ -18,7 +18,8 @@ def _make(cls, n=200, **kw):
     v, a = v[:n], a[:n]
     plant = QuasiStaticPlant(veh, 1.0, candidates=analytic.evaluate_candidates)
     return cls(plant, veh, v, a, demand_kw=analytic.demand_kw(v, a), candidates=analytic.evaluate_candidates,
-               p_bat_grid_kw=np.linspace(-60, 60, 41), **kw)
+               p_bat_grid_kw=np.linspace(-60, 60, 41), soc_dot=analytic.soc_dot_per_s,
+               power_feasible=analytic.power_feasible, **kw)
 
 
 @pytest.mark.parametrize("cls", [RLECMSEnv, ConventionalRLEnv])

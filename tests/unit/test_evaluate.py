@@ -45,7 +45,7 @@ def _handle():
     return PlantHandle("analytic", "quasi-static", veh,
                        lambda dt: QuasiStaticPlant(veh, dt, candidates=analytic.evaluate_candidates), "0" * 64,
                        candidates=analytic.evaluate_candidates, demand_fn=analytic.demand_kw,
-                       soc_dot=analytic.soc_dot_per_s)
+                       soc_dot=analytic.soc_dot_per_s, power_feasible=analytic.power_feasible)
 
 
 @pytest.fixture(scope="module")
@@ -80,6 +80,7 @@ def test_optimal_constant_lambda_sustains_charge():
     v, a = cycle_steps(load_cycle("nedc"))
     oc = optimal_constant_lambda(analytic.vehicle(), v, a, soc0_frac=0.5, soc_target_frac=0.5,
                                  candidates=analytic.evaluate_candidates, grid=np.linspace(-60, 60, 61))
+    assert oc["final_soc_frac"] >= 0.5
     assert oc["bracketed"]
     s = [x["final_soc_frac"] for x in oc["sweep"]]
     assert s[0] < 0.5 < s[-1]
