@@ -45,7 +45,7 @@ def make_executor(executor: str, address: str | None, workers: int | None):
 
 
 def run_pipeline(pipeline: str, *, as_json: bool, dry_run: bool, only, force, db, executor="local",
-                 address=None, workers=None, argv=None):
+                 address=None, workers=None, argv=None, emit_result: bool = True):
     """Shared by `phevcal run` and `phevcal demo`: returns (summary, exit code)."""
     from phevcal.pipeline.runner import Runner
     from phevcal.pipeline.spec import load_pipeline
@@ -81,7 +81,8 @@ def run_pipeline(pipeline: str, *, as_json: bool, dry_run: bool, only, force, db
         raise typer.Exit(code=130)
     finally:
         ex.shutdown()
-    emit(summary, as_json, print_summary)
+    if emit_result:
+        emit(summary, as_json, print_summary)
     code = 0
     if summary["status"] == "failed":
         code = 1

@@ -317,10 +317,10 @@ class Stage:
             raise PhevcalError(f"{where}needs {', '.join(missing)} from an earlier stage",
                                fix="add the stage that makes it to 'needs'")
         result = invoke_cli(self.argv(params, upstream, where))
-        return StageOutput(outputs=self.outputs(result, params), result=result,
+        return StageOutput(outputs=self.outputs(result, params, upstream), result=result,
                            metrics=self.metrics(result))
 
-    def outputs(self, result: dict, params: dict) -> dict[str, Artifact]:
+    def outputs(self, result: dict, params: dict, upstream=None) -> dict[str, Artifact]:
         return {k: _result_artifact(k, result) for k in self.produces}
 
     def metrics(self, result: dict) -> dict[str, float]:
@@ -390,7 +390,7 @@ class IngestStage(Stage):
         out.lineage = [(s["sha256"], s["path"], "source") for s in res.sources]
         return out
 
-    def outputs(self, result, params):
+    def outputs(self, result, params, upstream=None):
         a = _artifact_for("dataset", result, "datasets")
         if a is None:
             raise PhevcalError("ingest did not report the dataset it wrote (name/version)",
@@ -405,9 +405,11 @@ class IngestStage(Stage):
 class PlantStage(Stage):
     """fit-residual and diagnose: they write a plant version."""
 
-    def outputs(self, result, params):
+    def outputs(self, result, params, upstream=None):
         out = {k: _result_artifact(k, result) for k in self.produces if k != "plant"}
         a = _artifact_for("plant", result, "plants")
+        if a is None and "plant" in (upstream or {}) and "plant" in result and result["plant"] is None:
+            a = upstream["plant"]           # nothing new (e.g. diagnose traced no effect): the same plant
         if a is None:
             raise PhevcalError(f"'phevcal {self.command}' did not report the plant version it wrote",
                                fix="its --json must carry plant: {name, version}")
@@ -416,7 +418,7 @@ class PlantStage(Stage):
 
 
 class AgentsStage(Stage):
-    def outputs(self, result, params):
+    def outputs(self, result, params, upstream=None):
         out = {}
         a = _artifact_for("agent", result, "agents")
         agents = result.get("agents")
@@ -507,13 +509,15 @@ STAGES: dict[str, Stage] = {s.uses: s for s in [
     IngestStage("ingest", "ingest", consumes={}, produces=("dataset",),
                 code=("ingest", "schema.py", "units.py", "cli/ingest_cmd.py"),
                 description="raw logs -> validated, versioned dataset"),
-    Stage("calibrate", "calibrate", consumes={"dataset": "dataset"}, produces=("plant",),
+    PlantStage("calibrate", "calibrate", consumes={"dataset": "dataset"}, produces=("plant",),
           code=("physics", "vehicles", "plant", "cli/calibrate_cmd.py"),
           description="fit the physical parameters to the logs"),
-    Stage("select-features", "select-features", consumes={"dataset": "dataset"}, produces=("features",),
+    Stage("select-features", "select-features", consumes={"dataset": "dataset", "plant": "base_plant"},
+          optional_consumes=("plant",), produces=("features",),
           code=("features", "physics", "vehicles", "cli/features_cmd.py"),
           description="XGBoost importance + Pearson pruning (Fig. 8)"),
-    PlantStage("fit-residual", "fit-residual", consumes={"dataset": "dataset"}, produces=("plant", "residual"),
+    PlantStage("fit-residual", "fit-residual", consumes={"dataset": "dataset", "plant": "base_plant"},
+               optional_consumes=("plant",), produces=("plant", "residual"),
                code=("residual", "plant", "physics", "vehicles", "features", "cli/residual_cmd.py"),
                description="residual model zoo -> hybrid plant (Table 2)"),
     PlantStage("diagnose", "diagnose", consumes={"plant": "plant", "dataset": "dataset"},

@@ -1,0 +1,146 @@
+"""`phevcal run`, `phevcal gc` and `phevcal report --compare` end to end through the typer app."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from phevcal.cli.main import app
+
+PIPE = """
+[pipeline]
+name = "cli"
+
+[[stage]]
+name = "make"
+uses = "python"
+[stage.params]
+function = "phevcal.pipeline.selftest:write_value"
+tag = "make"
+value = {value}
+kind = "dataset"
+
+[[stage]]
+name = "use"
+uses = "python"
+needs = ["make"]
+[stage.params]
+function = "phevcal.pipeline.selftest:{fn}"
+tag = "use"
+value = 1
+kind = "plant"
+
+[[stage]]
+name = "report"
+uses = "report"
+after = ["make", "use"]
+"""
+
+
+@pytest.fixture()
+def env(tmp_path, monkeypatch):
+    monkeypatch.setenv("PHEVCAL_HOME", str(tmp_path / "art"))
+    monkeypatch.delenv("PHEVCAL_DB", raising=False)
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def write(env, value=1, fn="write_value") -> Path:
+    p = env / "cli.toml"
+    p.write_text(textwrap.dedent(PIPE.format(value=value, fn=fn)))
+    return p
+
+
+def invoke(*args):
+    return CliRunner().invoke(app, list(args))
+
+
+def test_run_twice_second_does_nothing_and_says_so(env):
+    p = write(env)
+    r = invoke("run", str(p), "--json")
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["status"] == "finished" and doc["ran"] == ["make", "use", "report"] and doc["complete"]
+    assert Path(next(s for s in doc["steps"] if s["name"] == "report")["outputs"]["report"]["path"]).exists()
+    r = invoke("run", str(p))
+    assert r.exit_code == 0
+    assert "nothing to do" in r.stdout and "unchanged" in r.stdout
+
+
+def test_dry_run_says_what_and_why_and_runs_nothing(env):
+    p = write(env)
+    invoke("run", str(p))
+    p = write(env, value=7)
+    r = invoke("run", str(p), "--dry-run", "--json")
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    steps = {s["name"]: s for s in doc["steps"]}
+    assert steps["make"]["action"] == "run" and "value 1 -> 7" in steps["make"]["reason"]
+    assert doc["would_run"] == ["make", "use", "report"]
+    assert (env / "art" / "selftest" / "calls.log").read_text().split() == ["make", "use"]
+
+
+def test_failure_exits_1_with_the_error_and_unknown_stage_is_named(env):
+    p = write(env, fn="fail")
+    r = invoke("run", str(p))
+    assert r.exit_code == 1
+    assert "FAILED" in r.stdout and "this step fails on purpose" in r.stdout
+    assert "artifacts of earlier stages are intact" in r.stdout
+    r = invoke("run", str(p), "--only", "nope")
+    assert r.exit_code == 2 and "no stage 'nope'" in r.stderr
+    r = invoke("run", str(env / "missing.toml"))
+    assert r.exit_code == 2 and "pipeline file not found" in r.stderr
+
+
+def test_paper_pipeline_parses_and_dry_runs(env, monkeypatch):
+    root = Path(__file__).resolve().parents[2]
+    from phevcal.pipeline.spec import load_pipeline
+    for name in ("paper", "demo"):
+        spec = load_pipeline(root / "pipelines" / f"{name}.toml")
+        assert spec.names()[0] == "ingest" and spec.names()[-1] == "report"
+        uses = [s.uses for s in spec.steps]
+        for stage in ("ingest", "select-features", "fit-residual", "diagnose", "train-agent", "evaluate", "report"):
+            assert stage in uses, (name, stage)
+
+
+def test_gc_removes_only_unreferenced_artifacts(env):
+    p = write(env)
+    invoke("run", str(p))
+    stray = env / "art" / "datasets" / "stray" / "v1"
+    stray.mkdir(parents=True)
+    (stray / "manifest.json").write_text("{}")
+    r = invoke("gc", "--dry-run", "--json")
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert [x["path"] for x in doc["remove"]] == [str(Path("art") / "datasets" / "stray" / "v1")] or \
+        [Path(x["path"]).resolve() for x in doc["remove"]] == [stray.resolve()]
+    assert stray.exists()
+    kept = {Path(x["path"]).name for x in doc["keep"]}
+    assert "cli" in kept                                       # the report the pipeline run recorded
+    r = invoke("gc")
+    assert r.exit_code == 0 and not stray.exists()
+    r = invoke("run", str(p))                                  # nothing referenced was removed
+    assert "nothing to do" in r.stdout
+
+
+def test_compare_two_pipeline_runs_side_by_side(env):
+    p = write(env, value=1)
+    a = json.loads(invoke("run", str(p), "--json").stdout)["run_id"]
+    p = write(env, value=4)
+    b = json.loads(invoke("run", str(p), "--json").stdout)["run_id"]
+    r = invoke("gc", "--compare", f"{a},{b}", "--json")
+    assert r.exit_code == 0, r.output
+    rows = {x["metric"]: x for x in json.loads(r.stdout)["metrics"]}
+    assert rows["make.value"]["a"] == 1.0 and rows["make.value"]["b"] == 4.0 and rows["make.value"]["diff"] == 3.0
+    assert rows["use.value"]["diff"] == 3.0
+
+
+def test_demo_without_sample_logs_says_so(env):
+    (env / "pipelines").mkdir()
+    (env / "pipelines" / "demo.toml").write_text("")
+    r = invoke("demo")
+    assert r.exit_code == 2 and "no sample logs in raw_data/" in r.stderr
