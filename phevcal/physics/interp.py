@@ -77,13 +77,14 @@ class UniformGrid2D:
 class UniformGrid1D:
     """y(x) on a uniform grid, linear, edges held."""
 
-    __slots__ = ("x0", "dx", "n", "y", "_ix")
+    __slots__ = ("x0", "dx", "n", "y", "_ix", "_xs")
 
     def __init__(self, x0: float, dx: float, y: np.ndarray):
         self.x0, self.dx = float(x0), float(dx)
         self.y = np.ascontiguousarray(y, dtype=float)
         self.n = self.y.size
         self._ix = 1.0 / self.dx
+        self._xs = self.x0 + np.arange(self.n) * self.dx
 
     @classmethod
     def resample(cls, xs, ys, dx: float) -> "UniformGrid1D":
@@ -97,10 +98,5 @@ class UniformGrid1D:
         return self.x0 + np.arange(self.n) * self.dx
 
     def __call__(self, x):
-        u = (np.asarray(x, float) - self.x0) * self._ix
-        u = np.minimum(np.maximum(u, 0.0), self.n - 1.0)
-        i = np.minimum(u.astype(np.intp), self.n - 2)
-        f = u - i
-        y = self.y
-        y0 = y[i]
-        return y0 + f * (y[i + 1] - y0)
+        # np.interp is one C call (binary search) and holds the edge values, as wanted
+        return np.interp(x, self._xs, self.y)

@@ -83,8 +83,7 @@ def resolve(veh, wheel_speed_radps, wheel_torque_nm, eng_power_kw_req, mode, *, 
     w_e = s_e * RADPS_PER_RPM
     # --- engine torque (brake), within WOT minus the extra friction
     t_max = em._wot(s_e) - eng_torque_loss_nm
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_e_req = np.where(w_e > 0, p_e * 1000.0 / np.where(w_e > 0, w_e, 1.0), 0.0)
+    t_e_req = p_e * 1000.0 / np.maximum(w_e, 1e-6)   # p_e = 0 wherever w_e = 0 (EV)
     t_e = np.minimum(t_e_req, np.maximum(t_max, 0.0))
     t_e = np.where(is_ev, 0.0, t_e)
     eng_ok = speed_ok & (t_e_req <= t_max + 1e-6)
@@ -98,14 +97,13 @@ def resolve(veh, wheel_speed_radps, wheel_torque_nm, eng_power_kw_req, mode, *, 
     env_m = mot._env(mot_rpm)
     t_mot_need = np.where(t_mot_need < 0, t_mot_need * veh.driveline.regen_fraction_max, t_mot_need)
     w_m = mot_rpm * RADPS_PER_RPM
-    with np.errstate(divide="ignore"):
-        t_chg = np.where(w_m > 1e-3, veh.battery.max_charge_kw * 1000.0 / np.maximum(w_m, 1e-3), np.inf)
+    t_chg = veh.battery.max_charge_kw * 1000.0 / np.maximum(w_m, 1e-3)
     t_mot = np.minimum(np.maximum(t_mot_need, -np.minimum(env_m, t_chg)), env_m)
     t_mot = np.where(mot_rpm > mot.max_speed_rpm, 0.0, t_mot)
     short = np.maximum(t_mot_need - t_mot, 0.0)           # traction MG2 cannot give
     unmet_kw = short * w_m / 1000.0
     brake_kw = np.maximum(t_mot - t_mot_need, 0.0) * w_m / 1000.0 * veh.driveline.gear_efficiency_frac
-    mot_ok = (short * veh.mot_ratio <= 1e-3 + 0.0 * short) & (mot_rpm <= mot.max_speed_rpm + 1e-6)
+    mot_ok = (short <= 1e-4) & (mot_rpm <= mot.max_speed_rpm + 1e-6)
     # --- electrical balance
     p_mot = mot.elec_power_kw(mot_rpm, t_mot)
     p_gen = gen.elec_power_kw(s_g, t_g)
@@ -166,6 +164,7 @@ def pick(d: dict, idx, n_modes: int = 4) -> dict:
     """Select along the last (mode) axis the entry ``idx`` of every array in ``d``."""
     idx = np.asarray(idx)
     full = idx.shape + (n_modes,)
+    rows = np.arange(idx.shape[0]) if idx.ndim == 1 else None
     out = {}
     for k, v in d.items():
         if isinstance(v, dict):
@@ -174,9 +173,11 @@ def pick(d: dict, idx, n_modes: int = 4) -> dict:
         v = np.asarray(v)
         if v.ndim == 0:
             out[k] = np.broadcast_to(v, idx.shape)
-            continue
-        vb = np.broadcast_to(v, full)
-        out[k] = np.take_along_axis(vb, idx[..., None], axis=-1)[..., 0]
+        elif rows is not None and v.ndim == 2:   # (B, n) or (B, 1): plain fancy indexing
+            out[k] = v[:, 0] if v.shape[1] == 1 else v[rows, idx]
+        else:
+            vb = np.broadcast_to(v, full)
+            out[k] = np.take_along_axis(vb, idx[..., None], axis=-1)[..., 0]
     return out
 
 

@@ -1,0 +1,216 @@
+"""Compiled (numba) twin of ``powertrain.solve_for_battery_power`` + ``best_mode`` for the plant.
+
+The plant steps B plants per call; numpy's per-call overhead on (B, 4) arrays dominated, so the
+mode solve runs here as a scalar loop compiled by numba (cache=True: compiled once per machine).
+It is the same arithmetic as the numpy functions in ``powertrain`` (tests/unit/test_plant.py
+checks both agree); the numpy path stays the reference and the fallback (``backend="numpy"``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:  # numba is a declared dependency; the numpy path is used if it cannot compile here
+    import numba
+    from numba import njit
+    HAVE_NUMBA = True
+except Exception:  # pragma: no cover
+    HAVE_NUMBA = False
+
+RPM_PER_RADPS = 30.0 / math.pi
+RADPS_PER_RPM = math.pi / 30.0
+
+# indices into the float parameter vector
+(P_EM_PMAX, P_EM_MIN, P_EM_IDLE, P_EM_MAX, P_RHO, P_RING, P_MOT_R, P_PAR_R, P_REGEN, P_G_MAX, P_M_MAX,
+ P_B_DIS, P_B_CHG, P_AUX, P_EV_TOL, P_ETA, P_GEAR) = range(17)
+N_PARAMS = 17
+
+
+def pack(veh, aux_kw=None, ev_tol_kw=0.5, eta_guess=0.88):
+    """Parameter vector and lookup tables of ``veh`` for :func:`solve_modes`."""
+    em, mot, gen, bat = veh.engine_map, veh.mot_map, veh.gen_map, veh.battery
+    p = np.zeros(N_PARAMS)
+    p[P_EM_PMAX], p[P_EM_MIN], p[P_EM_IDLE], p[P_EM_MAX] = em.max_power_kw, em.min_speed_rpm, em.idle_speed_rpm, em.max_speed_rpm
+    p[P_RHO], p[P_RING], p[P_MOT_R], p[P_PAR_R] = veh.driveline.r_pg, veh.ring_ratio, veh.mot_ratio, veh.eng_par_ratio
+    p[P_REGEN] = veh.driveline.regen_fraction_max
+    p[P_G_MAX], p[P_M_MAX] = gen.max_speed_rpm, mot.max_speed_rpm
+    p[P_B_DIS], p[P_B_CHG] = bat.max_discharge_kw, bat.max_charge_kw
+    p[P_AUX] = veh.aux_load_kw if aux_kw is None else aux_kw
+    p[P_EV_TOL], p[P_ETA] = ev_tol_kw, eta_guess
+    p[P_GEAR] = veh.driveline.gear_efficiency_frac
+
+    def g1(u):
+        return np.array([u.x0, u.dx]), u.y
+
+    def g2(u):
+        return np.array([u.x0, u.dx, u.nx, u.y0, u.dy, u.ny]), u.z
+
+    mabs = 1.0 if mot.src_speed_min_rpm >= 0 else 0.0
+    gabs = 1.0 if gen.src_speed_min_rpm >= 0 else 0.0
+    return (p, np.array([mabs, gabs]), *g2(em._fuel), *g1(em._wot), *g1(em._ool_s), *g2(mot._loss), *g1(mot._env),
+            *g2(gen._loss), *g1(gen._env), *g1(bat._ocv), *g1(bat._rd))
+
+
+if HAVE_NUMBA:
+    @njit(cache=True, inline="always")
+    def _i1(g, y, x):
+        u = (x - g[0]) / g[1]
+        n = y.size
+        if u <= 0.0:
+            return y[0]
+        if u >= n - 1:
+            return y[n - 1]
+        i = int(u)
+        f = u - i
+        return y[i] + f * (y[i + 1] - y[i])
+
+    @njit(cache=True, inline="always")
+    def _i2(g, z, x, y):
+        nx = int(g[2])
+        ny = int(g[5])
+        u = (x - g[0]) / g[1]
+        v = (y - g[3]) / g[4]
+        u = min(max(u, 0.0), nx - 1.0)
+        v = min(max(v, 0.0), ny - 1.0)
+        i = min(int(u), nx - 2)
+        j = min(int(v), ny - 2)
+        fx = u - i
+        fy = v - j
+        a = z[i, j] + fy * (z[i, j + 1] - z[i, j])
+        b = z[i + 1, j] + fy * (z[i + 1, j + 1] - z[i + 1, j])
+        return a + fx * (b - a)
+
+    @njit(cache=True)
+    def _resolve(mode, ww, t_dem, p_req, soc, p, ab, gf, zf, gw, yw, go, yo, gml, zml, gme, yme, ggl, zgl, gge, yge,
+                 gocv, yocv, grd, yrd, with_fuel, o):
+        rho = p[P_RHO]
+        p_e = 0.0 if mode == 0 else min(max(p_req, 0.0), p[P_EM_PMAX])
+        ring_rpm = p[P_RING] * ww * RPM_PER_RADPS
+        mot_rpm = p[P_MOT_R] * ww * RPM_PER_RADPS
+        s_ool = _i1(go, yo, p_e)
+        g_max = p[P_G_MAX]
+        if mode == 0:
+            s_e = 0.0
+        elif mode == 2:
+            s_e = p[P_PAR_R] * ww * RPM_PER_RADPS
+        elif mode == 3:
+            lo = (rho * ring_rpm - g_max) / (1 + rho)
+            hi = (rho * ring_rpm + g_max) / (1 + rho)
+            s_e = min(max(s_ool, lo), hi)
+        else:
+            s_e = s_ool
+        s_floor = p[P_EM_MIN] if p_e > 0 else p[P_EM_IDLE]
+        speed_ok = mode == 0 or (s_e >= s_floor - 1e-6 and s_e <= p[P_EM_MAX] + 1e-6)
+        w_e = s_e * RADPS_PER_RPM
+        t_max = _i1(gw, yw, s_e)
+        t_e_req = p_e * 1000.0 / max(w_e, 1e-6)
+        t_e = 0.0 if mode == 0 else min(t_e_req, max(t_max, 0.0))
+        eng_ok = speed_ok and (t_e_req <= t_max + 1e-6)
+        if mode == 1:
+            s_g, t_g = s_e, -t_e
+        elif mode == 3:
+            s_g, t_g = (1 + rho) * s_e - rho * ring_rpm, -t_e / (1 + rho)
+        else:
+            s_g, t_g = 0.0, 0.0
+        gen_ok = abs(s_g) <= g_max + 1e-6 and abs(t_g) <= _i1(gge, yge, abs(s_g)) + 1e-6
+        t_eng_wheel = p[P_PAR_R] * t_e if (mode == 2 or mode == 3) else 0.0
+        t_need = (t_dem - t_eng_wheel) / p[P_MOT_R]
+        env_m = _i1(gme, yme, abs(mot_rpm))
+        if t_need < 0:
+            t_need = t_need * p[P_REGEN]
+        w_m = mot_rpm * RADPS_PER_RPM
+        t_chg = p[P_B_CHG] * 1000.0 / max(w_m, 1e-3)
+        t_mot = min(max(t_need, -min(env_m, t_chg)), env_m)
+        if mot_rpm > p[P_M_MAX]:
+            t_mot = 0.0
+        short = max(t_need - t_mot, 0.0)
+        unmet = short * w_m / 1000.0
+        brake = max(t_mot - t_need, 0.0) * w_m / 1000.0 * p[P_GEAR]
+        mot_ok = short <= 1e-4 and mot_rpm <= p[P_M_MAX] + 1e-6
+        sm = abs(mot_rpm) if ab[0] > 0 else mot_rpm
+        p_mot = t_mot * mot_rpm * (RADPS_PER_RPM / 1000.0) + _i2(gml, zml, sm, t_mot)
+        sg = abs(s_g) if ab[1] > 0 else s_g
+        p_gen = t_g * s_g * (RADPS_PER_RPM / 1000.0) + _i2(ggl, zgl, sg, t_g)
+        p_bat = p_mot + p_gen + p[P_AUX]
+        bat_ok = p_bat <= p[P_B_DIS] and p_bat >= -p[P_B_CHG] - 1e-6
+        u = _i1(gocv, yocv, soc)
+        bat_ok = bat_ok and (u * u >= 4.0 * _i1(grd, yrd, soc) * max(p_bat, 0.0) * 1000.0)
+        fuel = 0.0
+        if with_fuel and mode != 0 and s_e > 0:
+            fuel = _i2(gf, zf, s_e, max(t_e, 0.0))
+        o[0], o[1], o[2], o[3], o[4], o[5], o[6] = s_e, t_e, t_e * w_e / 1000.0, s_g, t_g, p_gen, mot_rpm
+        o[7], o[8], o[9], o[10], o[11], o[12] = t_mot, p_mot, p_bat, unmet, brake, fuel
+        return eng_ok, gen_ok, mot_ok, bat_ok
+
+    @njit(cache=True)
+    def solve_modes(ww_a, tdem_a, preq_a, soc_a, req_a, p, ab, gf, zf, gw, yw, go, yo, gml, zml, gme, yme, ggl, zgl,
+                    gge, yge, gocv, yocv, grd, yrd, out_f, out_b, out_i):
+        """For each of B plants: solve the four modes for the battery request, pick the mode.
+
+        out_f (B, 13): s_e, t_e, p_e, s_g, t_g, p_gen, s_m, t_m, p_mot, p_bat, unmet, brake, fuel
+        out_b (B, 6): feasible, eng_ok-flag(not), mg1(not), mg2(not), battery(not), denied
+        out_i (B,): mode
+        """
+        B = ww_a.size
+        res = np.zeros((4, 13))
+        scratch = np.zeros(13)
+        ok = np.zeros((4, 5), dtype=np.bool_)
+        for b in range(B):
+            ww, tdem, preq, soc = ww_a[b], tdem_a[b], preq_a[b], soc_a[b]
+            mot_rpm = p[P_MOT_R] * ww * RPM_PER_RADPS
+            sm = abs(mot_rpm) if ab[0] > 0 else mot_rpm
+            t_ev = tdem / p[P_MOT_R]
+            p_mot_ev = t_ev * mot_rpm * (RADPS_PER_RPM / 1000.0) + _i2(gml, zml, sm, t_ev)
+            e = preq - p[P_AUX]
+            for m in range(4):
+                if m == 1:
+                    pe0 = (p_mot_ev + p[P_AUX] - preq) / p[P_ETA]
+                else:
+                    pe0 = tdem * ww / 1000.0 - (e * p[P_ETA] if e > 0 else e / p[P_ETA])
+                _resolve(m, ww, tdem, pe0, soc, p, ab, gf, zf, gw, yw, go, yo, gml, zml, gme, yme, ggl, zgl,
+                         gge, yge, gocv, yocv, grd, yrd, False, scratch)
+                pe1 = pe0 + (scratch[9] - preq)
+                f1, f2, f3, f4 = _resolve(m, ww, tdem, pe1, soc, p, ab, gf, zf, gw, yw, go, yo, gml, zml, gme, yme,
+                                          ggl, zgl, gge, yge, gocv, yocv, grd, yrd, True, res[m])
+                feas = f1 and f2 and f3 and f4
+                if m == 0:
+                    feas = feas and (res[m, 9] <= preq + p[P_EV_TOL])
+                else:
+                    feas = feas and (pe1 >= -1e-6)
+                ok[m, 0] = feas
+                ok[m, 1] = f1
+                ok[m, 2] = f2
+                ok[m, 3] = f3
+                ok[m, 4] = f4
+            # best feasible by fuel (first on ties), else least unmet (+1000 if the engine is out of range)
+            k = -1
+            best = np.inf
+            for m in range(4):
+                if ok[m, 0] and res[m, 12] < best:
+                    best = res[m, 12]
+                    k = m
+            if k < 0:
+                best = np.inf
+                for m in range(4):
+                    pen = res[m, 10] + (0.0 if ok[m, 1] else 1e3)
+                    if pen < best:
+                        best = pen
+                        k = m
+            denied = False
+            rq = req_a[b]
+            if rq >= 0:
+                if ok[rq, 0]:
+                    k = rq
+                else:
+                    denied = True
+            for q in range(13):
+                out_f[b, q] = res[k, q]
+            out_b[b, 0] = ok[k, 0]
+            out_b[b, 1] = not ok[k, 1]
+            out_b[b, 2] = not ok[k, 2]
+            out_b[b, 3] = not ok[k, 3]
+            out_b[b, 4] = not ok[k, 4]
+            out_b[b, 5] = denied
+            out_i[b] = k
