@@ -82,6 +82,21 @@ def _summary(cols: dict[str, np.ndarray], density_gpl: float) -> dict:
                       "ambient_temp_c": _first(cols.get("ambient_temp_c"))}}
 
 
+# Source metadata a dataset keeps: only what describes the test, never the rest. A synth log's
+# metadata also holds the virtual vehicle's truth (planted effects, deviations), which later
+# stages (diagnose) must not see; it stays in the source file.
+DECLARED_KEYS = ("cycle", "split")
+
+
+def _declared(meta: dict) -> dict:
+    out = {}
+    for v in [meta] + [x for x in meta.values() if isinstance(x, dict)]:
+        for k in DECLARED_KEYS:
+            if k in v and isinstance(v[k], (str, int, float)) and k not in out:
+                out[k] = v[k]
+    return out
+
+
 def _write_parquet(cols: dict[str, np.ndarray], path: Path, meta: dict) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -244,12 +259,13 @@ def ingest(paths, name: str, *, fmt: str | None = None, mapping: str | Path | No
                 "id": x["id"], "file": fname, "sha256": sha256_file(tmp / fname), "n_rows": n_rows,
                 "rate_hz": float(rate_hz), **summ,
                 "cycle": rec_cycle["cycle"], "repetitions": rec_cycle["repetitions"], "cycle_match": rec_cycle,
+                "declared": _declared(mapped.meta),
                 "channels": chans, "unmapped_channels": mapped.unmapped,
                 "source": {"path": str(x["path"]), "sha256": x["sha256"], "size_bytes": x["size_bytes"],
                            "format": x["fmt"], "rows": src_rows, "mapping": x["mapping"].describe(),
                            "channels": {c: {"name": mapped.source_names[c], "unit": mapped.source_units[c]}
                                         for c in chans},
-                           "resample": rs_info},
+                           "resample": rs_info, "metadata_keys": sorted(mapped.meta)},
                 "warnings": warnings,
             })
             accepted.append(x)

@@ -131,6 +131,7 @@ class Mapped:
     source_units: dict[str, str | None]  # canonical -> unit the source had
     unmapped: list[str]
     notes: list[str]
+    meta: dict = field(default_factory=dict)
 
 
 def apply_mapping(raw: RawLog, mapping: Mapping, *, fuel_density_gpl: float) -> Mapped:
@@ -180,4 +181,4 @@ def apply_mapping(raw: RawLog, mapping: Mapping, *, fuel_density_gpl: float) -> 
         src_names[tgt] = src
         src_units[tgt] = unit
     unmapped = [n for n in raw.columns if n not in used]
-    return Mapped(cols, src_names, src_units, unmapped, notes)
+    return Mapped(cols, src_names, src_units, unmapped, notes, raw.meta)

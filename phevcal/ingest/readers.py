@@ -15,8 +15,10 @@ raises :class:`PhevcalError` naming the file and, where it can, the row and chan
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
+import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +48,7 @@ class RawLog:
     units: dict[str, str | None]
     time: str | None = None
     notes: list[str] = field(default_factory=list)
+    meta: dict = field(default_factory=dict)  # file-level metadata (Parquet schema keys, MDF header comment)
 
     @property
     def n_rows(self) -> int:
@@ -222,7 +225,16 @@ def _read_parquet(path: Path, fmt: str) -> RawLog:
         meta = fld.metadata or {}
         u = meta.get(b"unit") or meta.get(b"units")
         units[fld.name] = u.decode() if u is not None else None
-    return RawLog(path, fmt, cols, units, time=_guess_time(list(cols)))
+    meta = {}
+    for k, v in (tbl.schema.metadata or {}).items():
+        key = k.decode(errors="replace")
+        if key in ("pandas", "ARROW:schema"):
+            continue
+        try:
+            meta[key] = json.loads(v)
+        except (ValueError, UnicodeDecodeError):
+            meta[key] = v.decode(errors="replace")[:2000]
+    return RawLog(path, fmt, cols, units, time=_guess_time(list(cols)), meta=meta)
 
 
 # ---------------------------------------------------------------------------- MDF4
@@ -232,11 +244,32 @@ def _read_mdf(path: Path, fmt: str) -> RawLog:
     logging.getLogger("asammdf").setLevel(logging.CRITICAL)
     from asammdf import MDF
 
+    failure = None
     try:
         mdf = MDF(str(path))
     except Exception as e:  # asammdf raises many types for a damaged file
-        raise PhevcalError(f"not a readable MDF file ({type(e).__name__}: {str(e)[:160]})", file=path,
-                           fix="the file may be truncated: copy it again from the test cell") from None
+        failure = f"{type(e).__name__}: {str(e)[:160]}"
+    if failure is not None:
+        # the half-built MDF object complains from its __del__ when collected; collect it here, quietly
+        import gc
+        import sys
+
+        hook = sys.unraisablehook
+        sys.unraisablehook = lambda *_: None
+        try:
+            gc.collect()
+        finally:
+            sys.unraisablehook = hook
+        raise PhevcalError(f"not a readable MDF file ({failure})", file=path,
+                           fix="the file may be truncated: copy it again from the test cell")
+    meta = {}
+    with contextlib.suppress(Exception):
+        txt = getattr(mdf.header, "description", None) or mdf.header.comment
+        if txt:
+            try:
+                meta["header_comment"] = json.loads(txt)
+            except ValueError:
+                meta["header_comment"] = str(txt)[:2000]
     try:
         signals = {}
         for gi, grp in enumerate(mdf.groups):
@@ -288,4 +321,4 @@ def _read_mdf(path: Path, fmt: str) -> RawLog:
     if len(distinct) > 1:
         notes.append(f"channels recorded at {len(distinct)} rates ({distinct[0]:g}..{distinct[-1]:g} Hz) were "
                      f"interpolated linearly onto the time base of '{base_name}' ({rates[base_name]:g} Hz)")
-    return RawLog(path, fmt, cols, units, time="time", notes=notes)
+    return RawLog(path, fmt, cols, units, time="time", notes=notes, meta=meta)

@@ -53,7 +53,6 @@ def test_read_mdf_brings_rates_onto_one_base():
     assert any("3 rates" in n for n in raw.notes)
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # asammdf's __del__ after a failed open
 def test_truncated_binary_files(tmp_path):
     for src in (FIX / "mdf_three_rates.mf4", FIX / "canonical_udds_10hz.parquet"):
         cut = tmp_path / src.name
@@ -279,3 +278,18 @@ def test_units_added_for_ingest():
     assert U.convert([212.0], "°F", "degC")[0] == pytest.approx(100.0)
     with pytest.raises(PhevcalError, match="unknown unit"):
         U.conversion("furlong/fortnight", "m/s")
+
+
+def test_source_metadata_keeps_cycle_and_split_only(home, tmp_path):
+    import json
+
+    t = pq.read_table(FIX / "canonical_udds_10hz.parquet")
+    meta = {"cycle": "udds", "split": "validate", "effects": [{"name": "SecretEnrichment", "amplitude_gps": 0.3}]}
+    t = t.replace_schema_metadata({b"phevcal_synth": json.dumps(meta).encode()})
+    p = tmp_path / "udds_part.parquet"
+    pq.write_table(t, p)
+    res = ingest([p], "synthlike")
+    rec = res.manifest["tests"][0]
+    assert rec["declared"] == {"cycle": "udds", "split": "validate"}
+    assert rec["source"]["metadata_keys"] == ["phevcal_synth"]
+    assert "SecretEnrichment" not in (res.path / "manifest.json").read_text()
