@@ -181,7 +181,7 @@ def _stack(frames, cols, mask_fn):
     return {c: np.concatenate(v) if v else np.zeros(0) for c, v in parts.items()}
 
 
-def _fit_group(name, paths, fun, theta0, train, held, unit):
+def _fit_group(name, paths, fun, theta0, train, held, unit, tol=1e-8):
     lo = [BOUNDS.get(p, (-np.inf, np.inf))[0] for p in paths]
     hi = [BOUNDS.get(p, (-np.inf, np.inf))[1] for p in paths]
     th0 = np.clip(np.asarray(theta0, float), np.asarray(lo) + 1e-12, np.asarray(hi) - 1e-12)
@@ -191,7 +191,7 @@ def _fit_group(name, paths, fun, theta0, train, held, unit):
         return fun(z * scale, train)
 
     sol = least_squares(f, th0 / scale, bounds=(np.asarray(lo) / scale, np.asarray(hi) / scale),
-                        method="trf", x_scale="jac")
+                        method="trf", x_scale="jac", ftol=tol, xtol=tol, gtol=tol)
     theta = sol.x * scale
     n, p = sol.fun.size, len(paths)
     rss = float(np.sum(sol.fun ** 2))

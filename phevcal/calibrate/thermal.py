@@ -96,7 +96,7 @@ def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=No
     saved = dict(core.BOUNDS)
     core.BOUNDS.update(BOUNDS)
     try:
-        res = _fit_group("thermal", PATHS, fun, theta0, tr, ho, "degC")
+        res = _fit_group("thermal", PATHS, fun, theta0, tr, ho, "degC", tol=1e-5)
     finally:
         core.BOUNDS.clear()
         core.BOUNDS.update(saved)

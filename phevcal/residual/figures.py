@@ -36,19 +36,19 @@ def write_figures(result: dict, out_dir, mode: str = "free_run", split: str = "t
         lim = [float(np.nanmin(meas)), float(np.nanmax(meas))] if meas.size else [0, 1]
         for j, (name, pred) in enumerate(models.items()):
             ax = axes[0, j]
-            ax.scatter(meas, pred, s=2, alpha=0.4)
+            ax.plot(meas, pred, ".", ms=1.5, alpha=0.4, rasterized=True)
             ax.plot(lim, lim, "k--", lw=0.8)
             ax.set_title(name, fontsize=9)
             ax.set_xlabel("measured", fontsize=8)
             if j == 0:
                 ax.set_ylabel(f"simulated {LABEL[target]}", fontsize=8)
             ax2 = axes[1, j]
-            ax2.hist(pred - meas, bins=50)
+            ax2.hist(pred - meas, bins=30)
             ax2.set_xlabel("error (simulated - measured)", fontsize=8)
         fig.suptitle(f"Fig. {fig_no[target]} (a): {target}, {split} split, {mode}", fontsize=10)
         fig.tight_layout()
         paths.append(out / f"fig{fig_no[target]}a_{target}_scatter_hist.png")
-        fig.savefig(paths[-1], dpi=100)
+        fig.savefig(paths[-1], dpi=72)
         plt.close(fig)
         # (b) MAE by model and split
         recs = [r for r in result["comparison"] if r["target"] == target and r["mode"] == mode]
@@ -66,7 +66,7 @@ def write_figures(result: dict, out_dir, mode: str = "free_run", split: str = "t
         ax.legend(fontsize=8)
         fig.tight_layout()
         paths.append(out / f"fig{fig_no[target]}b_{target}_mae.png")
-        fig.savefig(paths[-1], dpi=100)
+        fig.savefig(paths[-1], dpi=72)
         plt.close(fig)
     # Fig. 15: traces of the first test-split test
     targets = list(result["traces"])
@@ -91,6 +91,6 @@ def write_figures(result: dict, out_dir, mode: str = "free_run", split: str = "t
         fig.suptitle(f"Fig. 15: simulated vs measured on the {split} cycle", fontsize=10)
         fig.tight_layout()
         paths.append(out / "fig15_traces.png")
-        fig.savefig(paths[-1], dpi=100)
+        fig.savefig(paths[-1], dpi=72)
         plt.close(fig)
     return paths

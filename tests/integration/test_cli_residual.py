@@ -1,0 +1,163 @@
+"""calibrate, select-features, fit-residual and plant list/show end to end through the CLI.
+
+The dataset is made here: logs whose engine operating point follows a drive cycle, with
+"measured" channels from the physics replay of a *truth* vehicle that differs from the nominal one
+(thermal mass, a fuel-map spread, a post-start enrichment, a coolant sensor lag) -- so there is a
+real, learnable residual. Short tests keep this fast.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from phevcal.cli.main import app
+
+torch = pytest.importorskip("torch")
+torch.set_num_threads(1)
+runner = CliRunner()
+CHANNELS_OUT = ["throttle_deg", "egr_valve_frac", "intake_press_kpa", "exhaust_press_kpa", "intake_temp_c",
+                "exhaust_temp_c", "egr_temp_c", "throttle_air_gps", "egr_flow_gps", "cyl_air_gps", "vol_eff_frac",
+                "oil_temp_c", "lambda_ratio"]
+
+
+def _log(cycle: str, seed: int, n_s: int, cold: bool):
+    from phevcal.cycles import load_cycle
+    from phevcal.residual.replay import replay
+    from phevcal.vehicles import load_vehicle
+
+    rng = np.random.default_rng(seed)
+    truth = load_vehicle("paper_phev").with_updates({"engine.thermal.mass_kg": 120.0, "engine.mvm.mu": 0.4})
+    v = load_cycle(cycle).speed_mps[:n_s]
+    a = np.gradient(v)
+    p_dem = np.maximum((1830 * a + 240 + 0.45 * v * v) * v / 1000.0, 0.0)
+    on = (p_dem > 6.0) | (np.convolve(p_dem > 6.0, np.ones(8), "same") > 0)
+    w = np.where(on, np.minimum(1300 + 300 * np.sqrt(p_dem + 1), 4500), 0.0)
+    tq = np.where(on, np.clip(p_dem * 1000 / (w * np.pi / 30 + 1e-9) + 20, 5, 250), 0.0)
+    amb = 25.0
+    t0 = amb if cold else 88.0
+    f1 = pd.DataFrame({"time_s": np.arange(n_s, dtype=float), "eng_speed_rpm": w, "eng_torque_nm": tq,
+                       "ambient_temp_c": amb, "veh_speed_mps": v})
+    r = replay(truth, f1, start={"coolant_temp_c": t0, "oil_temp_c": t0, "ambient_temp_c": amb})
+    starts = np.flatnonzero(on & ~np.r_[False, on[:-1]])
+    since = np.full(n_s, 1e9)
+    for s in starts:
+        since[s:] = np.arange(n_s - s)
+    fuel = np.where(on, r["fuel_a_gps"] * 1.04 + 0.35 * np.exp(-since / 15.0), 0.0) + rng.normal(0, 0.01, n_s) * on
+    cool = r["coolant_dynamic_c"].to_numpy().copy()
+    lag = np.empty_like(cool)
+    lag[0] = t0
+    for k in range(1, n_s):
+        lag[k] = lag[k - 1] + (cool[k] - lag[k - 1]) / 12.0
+    df = {"time_s": f1["time_s"], "veh_speed_mps": v, "ambient_temp_c": amb, "eng_speed_rpm": w,
+          "eng_torque_nm": tq, "coolant_temp_c": lag + rng.normal(0, 0.05, n_s), "fuel_rate_gps": fuel}
+    for c in CHANNELS_OUT:
+        df[c] = r[c].to_numpy()
+    d1 = pd.DataFrame(df)
+    t10 = np.arange(0, n_s - 1 + 1e-9, 0.1)
+    return pd.DataFrame({c: np.interp(t10, d1["time_s"], d1[c]) for c in d1.columns})
+
+
+@pytest.fixture(scope="module")
+def home(tmp_path_factory):
+    root = tmp_path_factory.mktemp("res")
+    old = {k: os.environ.get(k) for k in ("PHEVCAL_HOME", "PHEVCAL_DB")}
+    os.environ["PHEVCAL_HOME"] = str(root / "artifacts")
+    os.environ.pop("PHEVCAL_DB", None)
+    files = []
+    for tid, cyc, seed, n, cold in [("nedc_cold", "nedc", 1, 360, True), ("nedc_warm", "nedc", 2, 300, False),
+                                    ("udds_cold", "udds", 3, 300, True), ("wltc_cold", "wltc", 4, 360, True)]:
+        p = root / f"{tid}.parquet"
+        _log(cyc, seed, n, cold).to_parquet(p)
+        files.append(p)
+    r = runner.invoke(app, ["ingest", *map(str, files), "--name", "toy", "--json"])
+    assert r.exit_code == 0, r.output
+    yield root
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+def _json(*args):
+    r = runner.invoke(app, [str(a) for a in args])
+    assert r.exit_code == 0, r.output
+    return json.loads(r.stdout)
+
+
+def _split():
+    return "train=nedc;validation=udds;test=wltc"
+
+
+def test_calibrate_select_fit_show(home):
+    cal = _json("calibrate", "--dataset", "toy", "--split", _split(), "--json")
+    groups = {g["group"]: g for g in cal["groups"]}
+    assert "thermal" in groups and "fuel_coolant" in groups
+    th = groups["thermal"]
+    assert th["error_after"]["train"]["rmse"] < th["error_before"]["train"]["rmse"]
+    assert th["parameters"]["engine.thermal.mass_kg"]["std_err"] > 0
+    assert any(s["group"] == "road" for s in cal["skipped"])  # no machine channels in these logs
+    assert cal["plant"]["name"] == "toy-calibrated"
+
+    sel = _json("select-features", "--dataset", "toy", "--target", "coolant", "--split", _split(), "--json")
+    assert sel["selected"] and set(sel["selected"]) <= {r["channel"] for r in sel["table"]}
+    assert sel["importance_type"] == "gain" and "paper" in sel and len(sel["figures"]) == 4
+
+    fit = _json("fit-residual", "--dataset", "toy", "--model", "all", "--target", "both", "--split", _split(),
+                "--max-epochs", "4", "--svr-max-samples", "200", "-M", "4", "--json")
+    recs = fit["comparison"]
+    assert {r["model"] for r in recs} == {"dynamic", "quasi_static", "average", "svm", "mlp", "rnn", "lstm"}
+    for r in recs:
+        assert set(r) == {"target", "model", "mode", "split", "mae", "mse", "mre", "unit"}
+    assert fit["plant"]["name"] == "hybrid" and fit["plant"]["version"] == "v1"
+    assert fit["info"]["coolant"]["svm"]["n_train_samples"] == 200
+    assert len(fit["figures"]) == 5
+
+    def mae(t, m):
+        return next(r["mae"] for r in recs if (r["target"], r["model"], r["mode"], r["split"]) ==
+                    (t, m, "free_run", "test"))
+    # the learned correction helps on the held-out cycle (free-running), for both targets
+    assert mae("coolant", fit["chosen"]["coolant"]) < mae("coolant", "dynamic")
+    assert mae("fuel", fit["chosen"]["fuel"]) < mae("fuel", "average")
+
+    show = _json("plant", "show", "hybrid", "--json")
+    assert show["lineage"]["dataset_hash"] and show["lineage"]["fit_run"] == fit["run_id"]
+    assert show["lineage"]["base_plant"] == "toy-calibrated@v1"
+    assert set(show["residuals"]) == {"coolant", "fuel"}
+    lst = _json("plant", "list", "--json")
+    assert {(p["name"], p["version"]) for p in lst["plants"]} >= {("hybrid", "v1"), ("toy-calibrated", "v1")}
+    runs = _json("runs", "list", "--json")
+    stages = {r["stage"] for r in (runs["runs"] if isinstance(runs, dict) else runs)}
+    assert {"calibrate", "select-features", "fit-residual"} <= stages
+
+
+def test_fit_residual_bad_input_writes_nothing(home):
+    plants = Path(os.environ["PHEVCAL_HOME"]) / "plants"
+    before = sorted(p.as_posix() for p in plants.rglob("*")) if plants.exists() else []
+    for args, msg in [(["--model", "gru"], "unknown model 'gru'"),
+                      (["--split", "train=nedc;test=wltc"], "validation split has no tests"),
+                      (["--features", "coolant=no_such_channel"], "no_such_channel"),
+                      (["--target", "oil"], "unknown target")]:
+        r = runner.invoke(app, ["fit-residual", "--dataset", "toy", "--target", "coolant", "--max-epochs", "1",
+                                *args] if "--target" not in args else
+                          ["fit-residual", "--dataset", "toy", *args])
+        assert r.exit_code != 0 and msg in r.output, (args, r.output)
+    after = sorted(p.as_posix() for p in plants.rglob("*")) if plants.exists() else []
+    assert after == before
+
+
+def test_tampered_plant_show_is_refused(home):
+    r = runner.invoke(app, ["plant", "create", "--name", "physics", "--json"])
+    assert r.exit_code == 0, r.output
+    path = Path(json.loads(r.stdout)["path"]) / "physics" / "plant.json"
+    os.chmod(path, 0o644)
+    path.write_text('{"dt_s": 0.5}')
+    r = runner.invoke(app, ["plant", "show", "physics"])
+    assert r.exit_code != 0 and "hash mismatch" in r.output
