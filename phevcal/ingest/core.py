@@ -140,13 +140,31 @@ def _staging(name: str):
                     p.rmdir()
 
 
+def expand_inputs(paths) -> list[Path]:
+    """Files as given; a directory stands for the log files directly in it (known extensions, sorted)."""
+    from phevcal.ingest.readers import _EXT
+
+    out = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            hits = sorted(x for x in p.iterdir() if x.is_file() and x.suffix.lower() in _EXT
+                          and not x.name.startswith("."))
+            if not hits:
+                raise PhevcalError(f"no log files in the directory (looked for {sorted(set(_EXT))})", file=p,
+                                   fix="pass the log files themselves, or --format for other extensions")
+            out += hits
+        else:
+            out.append(p)
+    return out
+
+
 def ingest(paths, name: str, *, fmt: str | None = None, mapping: str | Path | None = None, rate_hz: float = 10.0,
            for_stages=(), skip_bad: bool = False, max_gap_s: float = DEFAULT_MAX_GAP_S,
            spike_max_samples: int = DEFAULT_SPIKE_MAX_SAMPLES, fuel_density_gpl: float | None = None,
            progress=None) -> IngestResult:
     t_start = time.perf_counter()
     say = progress or (lambda msg: None)
-    paths = [Path(p) for p in paths]
+    paths = expand_inputs(paths)
     if not paths:
         raise PhevcalError("no input files", fix="pass one or more log files: phevcal ingest a.txt b.mf4 --name NAME")
     if not _NAME_RE.match(name or ""):

@@ -210,3 +210,15 @@ def test_two_ingest_processes_same_name(home, tmp_path):
     versions = sorted(json.loads(o[0])["version"] for o in outs)
     assert versions == [1, 2]
     assert len(json.loads(invoke("runs", "list", "--json").stdout)["runs"]) == 2
+
+
+def test_directory_input(home, tmp_path):
+    d = tmp_path / "logs"
+    d.mkdir()
+    for f in D3:
+        shutil.copy(f, d / f.name)
+    (d / "README.md").write_text("notes, not a log")
+    m = ingest_json(d, "--name", "camry")
+    assert sorted(t["id"] for t in m["tests"]) == sorted(f.stem for f in D3)
+    r = invoke("ingest", tmp_path / "empty_dir_does_not_exist", "--name", "x")
+    assert r.exit_code == 2 and "no such file" in r.stderr
