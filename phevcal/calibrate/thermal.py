@@ -6,7 +6,8 @@ driven by each test's logged engine operating point, all training tests at once 
 exhaust_heat_frac}`` to the logged coolant temperature. The throttle air flow and lambda command of
 the mean-value model come from one replay with the nominal parameters (they do not depend on these
 thermal parameters except through the EGR enable threshold, which is ignored here); the fuel's cold
-factor (Eq. 2) is evaluated on the simulated coolant at every step.
+factor (Eq. 2) is evaluated on the simulated coolant at every step, and the coolant is heated by the
+waste heat of m^a = (m^d + m^q)/2, as the plant does.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ def _inputs(vehicle, ds, tids, frames, dt_s):
         spd = r["eng_speed_rpm"].to_numpy()
         lam = mv.lambda_command(vehicle.engine.mvm, r["eng_torque_nm"].to_numpy(),
                                 vehicle.engine_map.max_torque_nm(spd))
-        out.append({"m_at": r["throttle_air_gps"].to_numpy(), "lam": lam, "p_kw": r["eng_power_kw"].to_numpy(),
+        out.append({"m_at": r["throttle_air_gps"].to_numpy(), "lam": lam, "m_q": r["fuel_q_gps"].to_numpy(), "p_kw": r["eng_power_kw"].to_numpy(),
                     "on": spd > ENG_ON_RPM, "amb": r["ambient_temp_c"].to_numpy(),
                     "t0": float(st["coolant_temp_c"]), "meas": f["coolant_temp_c"].to_numpy(float)})
     return out
@@ -44,7 +45,7 @@ def _inputs(vehicle, ds, tids, frames, dt_s):
 
 def _batch(inp):
     B, T = len(inp), max(len(x["meas"]) for x in inp)
-    arr = {k: np.zeros((T, B)) for k in ("m_at", "lam", "p_kw", "amb", "meas")}
+    arr = {k: np.zeros((T, B)) for k in ("m_at", "lam", "m_q", "p_kw", "amb", "meas")}
     on = np.zeros((T, B), bool)
     valid = np.zeros((T, B), bool)
     for b, x in enumerate(inp):
@@ -70,7 +71,8 @@ def simulate(vehicle, theta, batch, dt_s):
     out = np.empty_like(arr["m_at"])
     for k in range(T):
         m_d = np.where(on[k], mv.fuel_dynamic_gps(mvm, arr["m_at"][k], arr["lam"][k], t_c), 0.0)
-        d = tm.coolant_temp_dot_c_per_s(th, fuel_gps=m_d, lhv_kj_per_g=mvm.lhv_kj_per_g,
+        m_a = 0.5 * (m_d + arr["m_q"][k])  # the plant heats the coolant with the fuel it reports (Eq. 11)
+        d = tm.coolant_temp_dot_c_per_s(th, fuel_gps=m_a, lhv_kj_per_g=mvm.lhv_kj_per_g,
                                         eng_power_kw=np.where(on[k], arr["p_kw"][k], 0.0),
                                         coolant_temp_c=t_c, ambient_temp_c=arr["amb"][k])
         t_c = t_c + dt_s * d

@@ -41,6 +41,14 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
     amb0 = float(start.get("ambient_temp_c", 25.0))
     amb = np.where(np.isfinite(amb_col), amb_col, amb0) if amb_col is not None else np.full(n, amb0)
     on = spd > ENG_ON_RPM
+
+    def col(name, default=0.0):
+        return np.nan_to_num(frame[name].to_numpy(float), nan=default) if name in frame else np.full(n, default)
+
+    vspd, soc, cur = col("veh_speed_mps"), col("soc_frac", 0.5), col("bat_current_a")
+    pbat = col("bat_voltage_v") * cur / 1000.0
+    tt = col("time_s")
+    acc = np.gradient(vspd, tt) if n > 1 and np.all(np.diff(tt) > 0) else np.zeros(n)
     m_q = np.where(on, emap.fuel_rate_gps(spd, tq), 0.0)
     tmax = emap.max_torque_nm(spd)
     p_kw = tq * spd * (math.pi / 30.0) / 1000.0
@@ -50,7 +58,7 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
             e.reset()
     t_c = float(start.get("coolant_temp_c", 20.0))
     t_oil = float(start.get("oil_temp_c", t_c))
-    t_exh = float(amb[0]) if not on[0] else float(th_mod.exhaust_temp_target_c(th, p_kw[0], eng.max_power_kw, True, amb[0]))
+    t_exh = float(amb[0])  # the plant's reset: exhaust at ambient
     p_prev = mvm.ambient_press_kpa
     cols = {k: np.zeros(n) for k in ("intake_press_kpa", "exhaust_press_kpa", "throttle_air_gps", "egr_flow_gps",
                                      "cyl_air_gps", "egr_valve_frac", "throttle_deg", "lambda_ratio",
@@ -58,7 +66,6 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
                                      "egr_temp_c", "oil_temp_c", "coolant_dynamic_c", "fuel_effect_gps")}
     t_start = t_stop = -1e9
     was_on = False
-    decay_exh = 1.0 - math.exp(-dt_s / th.exhaust_temp_tau_s)
     for k in range(n):
         now = k * dt_s
         if on[k] and not was_on:
@@ -67,47 +74,51 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
             t_stop = now
         was_on = bool(on[k])
         t_int = float(th_mod.intake_temp_c(th, t_c, amb[k]))
-        r = mv.mvm_step(mvm, p_int_prev_kpa=p_prev, speed_rpm=spd[k], torque_nm=tq[k], max_torque_nm=tmax[k],
-                        fuel_q_gps=m_q[k], eng_on=bool(on[k]), coolant_temp_c=t_c, ambient_temp_c=amb[k],
+        mq, t_ind = float(m_q[k]), float(tq[k])
+        extra_fuel = extra_heat = 0.0
+        if eff:  # effects see this step's operating point and the states at the step's start (as the plant)
+            s = {"time_s": now, "dt_s": dt_s, "veh_speed_mps": float(vspd[k]), "accel_mps2": float(acc[k]),
+                 "eng_speed_rpm": float(spd[k]), "eng_torque_nm": float(tq[k]), "eng_power_kw": float(p_kw[k]),
+                 "eng_on": bool(on[k]), "coolant_temp_c": t_c, "oil_temp_c": t_oil, "ambient_temp_c": float(amb[k]),
+                 "intake_temp_c": t_int, "soc_frac": float(soc[k]), "bat_current_a": float(cur[k]),
+                 "bat_power_kw": float(pbat[k]), "fuel_rate_gps": mq if on[k] else 0.0,
+                 "t_since_engine_start_s": now - t_start, "t_since_engine_stop_s": now - t_stop,
+                 "t_since_mode_change_s": 0.0, "mode": 1 if on[k] else 0}
+            loss = 0.0
+            for e in eff:
+                d = e(s) or {}
+                extra_fuel += float(np.asarray(d.get("fuel_rate_gps", 0.0)))
+                extra_heat += float(np.asarray(d.get("coolant_heat_kw", 0.0)))
+                loss += float(np.asarray(d.get("eng_torque_loss_nm", 0.0)))
+            if loss > 0 and on[k]:
+                t_ind = float(tq[k]) + loss
+                mq = float(emap.fuel_rate_gps(spd[k], t_ind))
+                m_q[k] = mq
+        r = mv.mvm_step(mvm, p_int_prev_kpa=p_prev, speed_rpm=spd[k], torque_nm=t_ind, max_torque_nm=tmax[k],
+                        fuel_q_gps=mq, eng_on=bool(on[k]), coolant_temp_c=t_c, ambient_temp_c=amb[k],
                         intake_temp_c=t_int, dt_s=dt_s)
         p_prev = float(r["intake_press_kpa"])
         m_d = float(r["fuel_rate_d_gps"])
-        extra_fuel = extra_heat = 0.0
-        if eff:
-            s = {"time_s": now, "dt_s": dt_s, "veh_speed_mps": float(frame["veh_speed_mps"].iat[k])
-                 if "veh_speed_mps" in frame else 0.0, "accel_mps2": 0.0, "eng_speed_rpm": spd[k],
-                 "eng_torque_nm": tq[k], "eng_power_kw": p_kw[k], "eng_on": float(on[k]), "coolant_temp_c": t_c,
-                 "oil_temp_c": t_oil, "ambient_temp_c": amb[k], "intake_temp_c": t_int,
-                 "soc_frac": float(frame["soc_frac"].iat[k]) if "soc_frac" in frame else 0.5,
-                 "bat_current_a": float(frame["bat_current_a"].iat[k]) if "bat_current_a" in frame else 0.0,
-                 "bat_power_kw": 0.0, "fuel_rate_gps": float(averaged(m_d, m_q[k])),
-                 "t_since_engine_start_s": now - t_start, "t_since_engine_stop_s": now - t_stop,
-                 "t_since_mode_change_s": 0.0, "mode": 0}
-            for e in eff:
-                d = e(s) or {}
-                extra_fuel += float(np.asarray(d.get("fuel_rate_gps", 0.0))) if on[k] else 0.0
-                extra_heat += float(np.asarray(d.get("coolant_heat_kw", 0.0)))
-        waste = float(th_mod.waste_heat_kw(m_d + extra_fuel, mvm.lhv_kj_per_g, p_kw[k]) if on[k] else 0.0)
+        fuel = max(0.5 * (m_d + mq) + extra_fuel, 0.0) if on[k] else 0.0
+        waste = max(fuel * mvm.lhv_kj_per_g - p_kw[k], 0.0)  # as the plant: waste heat of the fuel it reports
         for key in ("intake_press_kpa", "exhaust_press_kpa", "throttle_air_gps", "egr_flow_gps", "cyl_air_gps",
                     "egr_valve_frac", "throttle_deg", "lambda_ratio", "vol_eff_frac"):
             cols[key][k] = float(r[key])
         cols["fuel_d_gps"][k] = m_d
         cols["fuel_effect_gps"][k] = extra_fuel
         cols["intake_temp_c"][k] = t_int
-        cols["exhaust_temp_c"][k] = t_exh
-        cols["egr_temp_c"][k] = float(th_mod.egr_temp_c(th, t_exh, t_c))
-        cols["oil_temp_c"][k] = t_oil
-        # state update over the step (explicit Euler, as a 1 s plant step)
-        dtc = float(th_mod.coolant_temp_dot_c_per_s(th, fuel_gps=(m_d + extra_fuel) if on[k] else 0.0,
-                                                    lhv_kj_per_g=mvm.lhv_kj_per_g,
-                                                    eng_power_kw=p_kw[k] if on[k] else 0.0,
-                                                    coolant_temp_c=t_c, ambient_temp_c=amb[k], extra_kw=extra_heat))
+        # state update over the step (explicit Euler, as the plant); outputs are end-of-step states
+        q = th_mod.coolant_heat_flows_kw(th, waste_kw=waste, coolant_temp_c=t_c, ambient_temp_c=amb[k],
+                                         extra_kw=extra_heat)
         doil = float(th_mod.oil_temp_dot_c_per_s(th, oil_temp_c=t_oil, coolant_temp_c=t_c, ambient_temp_c=amb[k],
                                                  waste_kw=waste))
-        t_c += dt_s * dtc
+        t_exh_tgt = float(th_mod.exhaust_temp_target_c(th, p_kw[k], eng.max_power_kw, bool(on[k]), amb[k]))
+        t_exh = t_exh_tgt + (t_exh - t_exh_tgt) * math.exp(-dt_s / th.exhaust_temp_tau_s)
+        cols["egr_temp_c"][k] = float(th_mod.egr_temp_c(th, t_exh, t_c)) if on[k] else float(amb[k])
+        cols["exhaust_temp_c"][k] = t_exh
+        t_c += dt_s * float(q["q_net_kw"]) / th_mod.heat_capacity_kj_per_k(th)
         t_oil += dt_s * doil
-        t_exh += decay_exh * (float(th_mod.exhaust_temp_target_c(th, p_kw[k], eng.max_power_kw, bool(on[k]),
-                                                                 amb[k])) - t_exh)
+        cols["oil_temp_c"][k] = t_oil
         cols["coolant_dynamic_c"][k] = t_c
     out = pd.DataFrame(cols)
     out["eng_speed_rpm"] = spd
@@ -115,6 +126,7 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
     out["eng_power_kw"] = p_kw
     out["ambient_temp_c"] = amb
     out["fuel_q_gps"] = m_q
-    out["fuel_a_gps"] = np.where(on, averaged(out["fuel_d_gps"].to_numpy(), m_q) + out["fuel_effect_gps"].to_numpy(), 0.0)
+    out["fuel_a_gps"] = np.where(on, np.maximum(averaged(out["fuel_d_gps"].to_numpy(), m_q)
+                                                + out["fuel_effect_gps"].to_numpy(), 0.0), 0.0)
     out["eng_on"] = on
     return out.drop(columns=["fuel_effect_gps"])
