@@ -45,31 +45,41 @@ def _interp_row(row, s0, ds, n, s):
     return row[j] * (1.0 - w) + row[j + 1] * w
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, fastmath=True)
 def _backward_numba(fuel, pf, feas, sd_tab, s0, ds, dt, vT):
+    """Loop order t -> k -> i so that the inner loop runs over contiguous SOC-grid rows (SIMD-able):
+    ``sd_t = sd_tab.T`` is (M, N); the next-step SOC in grid units is i + sd*dt/ds."""
     t_n, k_n = fuel.shape
     n = vT.shape[0]
     m = sd_tab.shape[1]
+    sd_t = np.ascontiguousarray(sd_tab.T)
     v = np.empty((t_n + 1, n))
     v[t_n, :] = vT
+    best = np.empty(n)
+    scale = dt / ds
     for t in range(t_n - 1, -1, -1):
         nxt = v[t + 1]
-        for i in range(n):
-            s = s0 + i * ds
-            best = _BIG
-            for k in range(k_n):
-                if not feas[t, k]:
-                    continue
-                x = pf[t, k]
-                j = int(x)
-                if j >= m - 1:
-                    j = m - 2
-                w = x - j
-                sd = sd_tab[i, j] * (1.0 - w) + sd_tab[i, j + 1] * w
-                c = fuel[t, k] * dt + _interp_row(nxt, s0, ds, n, s + sd * dt)
-                if c < best:
-                    best = c
-            v[t, i] = best
+        best[:] = _BIG
+        for k in range(k_n):
+            if not feas[t, k]:
+                continue
+            x = pf[t, k]
+            j = int(x)
+            if j >= m - 1:
+                j = m - 2
+            w = x - j
+            f = fuel[t, k] * dt
+            r0 = sd_t[j]
+            r1 = sd_t[j + 1]
+            for i in range(n):
+                xi = i + (r0[i] * (1.0 - w) + r1[i] * w) * scale
+                out = (xi < -1e-9) | (xi > n - 1 + 1e-9)
+                xc = min(max(xi, 0.0), n - 1.0)
+                j0 = min(int(xc), n - 2)
+                ww = xc - j0
+                c = f + nxt[j0] * (1.0 - ww) + nxt[j0 + 1] * ww + (_BIG if out else 0.0)
+                best[i] = min(best[i], c)
+        v[t, :] = best
     return v
 
 
@@ -193,6 +203,24 @@ class DPSolution:
         return row0 * (1 - wi) + row1 * wi
 
 
+def _compact_index(pb, fuel, feas):
+    """(T, Kc) indices of the distinct feasible candidates of each step, -1 as padding."""
+    rows = []
+    for t in range(pb.shape[0]):
+        ok = np.flatnonzero(feas[t])
+        if ok.size == 0:
+            rows.append(ok)
+            continue
+        key = np.round(pb[t, ok], 9) + 1j * np.round(fuel[t, ok], 12)
+        _, first = np.unique(key, return_index=True)
+        rows.append(ok[np.sort(first)])
+    kc = max(1, max(r.size for r in rows))
+    out = np.full((pb.shape[0], kc), -1, dtype=np.int64)
+    for t, r in enumerate(rows):
+        out[t, :r.size] = r
+    return out
+
+
 def default_soc_dot(veh):
     from phevcal.physics import battery
 
@@ -221,7 +249,7 @@ def prepare(veh, speed_mps, accel_mps2, *, soc_nominal_frac: float, p_bat_grid_k
 def solve(veh, speed_mps, accel_mps2, *, dt_s: float = 1.0, soc0_frac: float = 0.34,
           soc_target_frac: float | None = None, soc_step_frac: float = 0.001, n_controls: int = 161,
           n_power_table: int = 401, soc_bounds=None, penalty_g_per_frac: float = 1e5, candidates=None,
-          soc_dot=None, kernel: str = "numba", prepared=None) -> DPSolution:
+          soc_dot=None, kernel: str = "numba", prepared=None, compact: bool = True) -> DPSolution:
     """Solve the DP for one known trace (per-step speed and acceleration)."""
     import time
 
@@ -243,10 +271,21 @@ def solve(veh, speed_mps, accel_mps2, *, dt_s: float = 1.0, soc0_frac: float = 0
     pf = np.ascontiguousarray((pb - p_tab[0]) / (p_tab[1] - p_tab[0]))
     feas = np.ascontiguousarray(prep["feasible"].astype(np.bool_))
     fuel = np.ascontiguousarray(prep["fuel_rate_gps"], dtype=float)
+    if compact:
+        # Many candidates coincide (every grid value above the EV demand is the same engine-off point):
+        # keep one of each (battery power, fuel) pair per step; the padding is infeasible.
+        keep = _compact_index(pb, fuel, feas)
+        rows = np.arange(pb.shape[0])[:, None]
+        kidx = np.maximum(keep, 0)
+        feas_c = np.ascontiguousarray(feas[rows, kidx] & (keep >= 0))
+        fuel_c = np.ascontiguousarray(fuel[rows, kidx])
+        pf_c = np.ascontiguousarray(pf[rows, kidx])
+    else:
+        feas_c, fuel_c, pf_c = feas, fuel, pf
     vT = penalty_g_per_frac * np.maximum(0.0, tgt - soc_grid)
     t0 = time.perf_counter()
     fn = _backward_numba if kernel == "numba" else _backward_numpy
-    val = fn(fuel, pf, feas, sd_tab, float(lo), float(soc_step_frac), float(dt_s), vT)
+    val = fn(fuel_c, pf_c, feas_c, sd_tab, float(lo), float(soc_step_frac), float(dt_s), vT)
     wall = time.perf_counter() - t0
     return DPSolution(val, soc_grid, prep["p_req_kw"], fuel, pb, prep["mode"], feas, pf, sd_tab, float(dt_s),
                       float(tgt), wall)
