@@ -108,6 +108,11 @@ if HAVE_NUMBA:
         t_e_req = p_e * 1000.0 / max(w_e, 1e-6)
         t_e = 0.0 if mode == 0 else min(t_e_req, max(t_max, 0.0))
         eng_ok = speed_ok and (t_e_req <= t_max + 1e-6)
+        env_m = _i1(gme, yme, abs(mot_rpm))
+        if mode == 2 or mode == 3:
+            t_assist = (t_dem - p[P_MOT_R] * env_m) / p[P_PAR_R]
+            if t_assist > t_e:
+                t_e = min(t_assist, max(t_max, 0.0))
         if mode == 1:
             s_g, t_g = s_e, -t_e
         elif mode == 3:
@@ -117,7 +122,6 @@ if HAVE_NUMBA:
         gen_ok = abs(s_g) <= g_max + 1e-6 and abs(t_g) <= _i1(gge, yge, abs(s_g)) + 1e-6
         t_eng_wheel = p[P_PAR_R] * t_e if (mode == 2 or mode == 3) else 0.0
         t_need = (t_dem - t_eng_wheel) / p[P_MOT_R]
-        env_m = _i1(gme, yme, abs(mot_rpm))
         if t_need < 0:
             t_need = t_need * p[P_REGEN]
         w_m = mot_rpm * RADPS_PER_RPM
@@ -201,7 +205,7 @@ if HAVE_NUMBA:
             denied = False
             rq = req_a[b]
             if rq >= 0:
-                if ok[rq, 0]:
+                if ok[rq, 1] and ok[rq, 2] and ok[rq, 3] and ok[rq, 4]:
                     k = rq
                 else:
                     denied = True

@@ -8,10 +8,13 @@
 Input: the power split -- requested battery power (kW, + = discharge) and an optional mode request
 (None / -1 = let the plant choose; 0 EV, 1 series, 2 parallel, 3 power-split, or the names of
 ``powertrain.MODES``). The plant solves all four modes for the request
-(``powertrain.solve_for_battery_power``), honours a requested mode when it is feasible and otherwise
-takes the feasible mode with the least fuel (``mode_req_denied`` says when a request was not
-honoured), resolves the engine point (on the OOL where the mode allows), the machine torques within
-their limits, and reports demand it could not meet (``unmet_power_kw``).
+(``powertrain.solve_for_battery_power``). A requested mode is honoured when its component limits
+hold (then the battery delivers what that mode needs: EV takes its actual need, whatever the
+request); otherwise, and without a request, the plant takes the feasible mode with the least fuel
+for the requested battery power (``mode_req_denied`` says when a request was not honoured). It
+resolves the engine point (on the OOL where the mode allows), the machine torques within their
+limits, and reports demand it could not meet (``unmet_power_kw``). ``limit_violation``: a
+component limit (engine, MG1, MG2, battery power) or the SOC window was left in this step.
 
 Per step, in order: operating point -> effects (called with this step's operating point and the
 states at the step's start) -> engine torque loss and electrical load of the effects act in the same
@@ -208,7 +211,7 @@ class PhysicsPlant:
                 want = req >= 0
                 if np.any(want):
                     rq = np.where(want, req, 0)
-                    ok = np.take_along_axis(r["feasible"], rq[:, None], axis=1)[:, 0]
+                    ok = np.take_along_axis(r["limits_ok"], rq[:, None], axis=1)[:, 0]
                     honour = want & ok
                     k = np.where(honour, rq, k)
                     denied = want & ~ok
@@ -297,7 +300,8 @@ class PhysicsPlant:
                          * (1.0 - 0.003 * np.clip(to - 40.0, -60.0, 80.0)), 0.0)
         # --- limits and bookkeeping
         soc_bad = (soc < bat.soc_min_frac) | (soc > bat.soc_max_frac)
-        violation = ~op["feasible"] | soc_bad | bat_short | (t_ind > t_max + 1e-6)
+        violation = (flags["engine"] | flags["mg1"] | flags["mg2"] | flags["battery"] | soc_bad | bat_short
+                     | (eng_on & (t_ind > t_max + 1e-6)))
         mode_changed = changed
         new = PlantState(time_s=st.time_s + dt, soc_frac=soc, coolant_temp_c=tc_new, oil_temp_c=to_new,
                          ambient_temp_c=ta, exhaust_temp_c=t_exh, intake_press_kpa=mv["intake_press_kpa"],

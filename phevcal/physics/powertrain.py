@@ -11,6 +11,10 @@ r_pg = ring/sun. With w_w the wheel speed and T_dem the torque the wheels need:
 | parallel    | (1,1) | (1+r_pg) r_e w_ICE = r_p r_pg w_mot (sun locked, w_gen = 0) | G_e T_ICE + r_f r_e T_mot = T_dem |
 | power-split | (1,0) | (1+r_pg) w_ICE = (r_p r_pg / r_e) w_mot + w_gen | G_e T_ICE + r_f r_e T_mot = T_dem, T_gen = -T_ICE/(1+r_pg) |
 
+Traction assist: in parallel and power-split, where MG2 at its limit cannot give the wheel torque,
+the engine raises its torque at the speed already chosen (up to WOT); the battery then delivers a
+different power than requested (``p_bat_kw`` is what it actually delivers).
+
 with G_e = r_f r_p r_pg / (1 + r_pg). Note on the paper's Eq. (1): its parallel-mode torque term
 ``r_f r_p T_ICE`` and its power-split denominator ``(1 + r_p r_pg)`` do not conserve power with the
 speed relations it states (engine power T_ICE w_ICE must equal the power reaching the ring); we use
@@ -87,6 +91,12 @@ def resolve(veh, wheel_speed_radps, wheel_torque_nm, eng_power_kw_req, mode, *, 
     t_e = np.minimum(t_e_req, np.maximum(t_max, 0.0))
     t_e = np.where(is_ev, 0.0, t_e)
     eng_ok = speed_ok & (t_e_req <= t_max + 1e-6)
+    # --- traction assist: where MG2 alone cannot give the wheel torque, the engine (parallel and
+    # power-split, mechanically coupled to the wheels) raises its torque at the same speed, up to WOT
+    mot_rpm_abs = np.abs(mot_rpm)
+    env_m = mot._env(mot_rpm_abs)
+    t_assist = (t_dem - veh.mot_ratio * env_m) / veh.eng_par_ratio
+    t_e = np.where((is_par | is_spl) & (t_assist > t_e), np.minimum(t_assist, np.maximum(t_max, 0.0)), t_e)
     # --- generator (MG1)
     s_g = np.where(is_ser, s_e, np.where(is_spl, (1 + rho) * s_e - rho * ring_rpm, 0.0))
     t_g = np.where(is_ser, -t_e, np.where(is_spl, -t_e / (1 + rho), 0.0))
@@ -94,7 +104,6 @@ def resolve(veh, wheel_speed_radps, wheel_torque_nm, eng_power_kw_req, mode, *, 
     # --- motor (MG2) takes the rest of the wheel torque
     t_eng_wheel = np.where(is_par | is_spl, veh.eng_par_ratio * t_e, 0.0)
     t_mot_need = (t_dem - t_eng_wheel) / veh.mot_ratio
-    env_m = mot._env(mot_rpm)
     t_mot_need = np.where(t_mot_need < 0, t_mot_need * veh.driveline.regen_fraction_max, t_mot_need)
     w_m = mot_rpm * RADPS_PER_RPM
     t_chg = veh.battery.max_charge_kw * 1000.0 / np.maximum(w_m, 1e-3)
@@ -155,6 +164,7 @@ def solve_for_battery_power(veh, wheel_speed_radps, wheel_torque_nm, p_bat_req_k
     r = resolve(veh, ww, None, p_e1, mode, **kw)
     engine_mode = mode != 0
     ev_ok = r["p_bat_kw"] <= p_req + ev_tol_kw
+    r["limits_ok"] = r["feasible"]          # component limits only (a mode request is honoured on this)
     r["feasible"] = r["feasible"] & np.where(engine_mode, p_e1 >= -1e-6, ev_ok)
     r["eng_power_req_kw"] = np.where(engine_mode, p_e1, 0.0)
     return r
