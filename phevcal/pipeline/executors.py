@@ -94,12 +94,9 @@ class LocalExecutor(Executor):
 
 def _worker_init():
     # one thread per worker process: the pool is the parallelism
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import torch
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
+    # (torch, numpy's BLAS and xgboost read these when they are first imported in the worker)
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
 
 
 class RayExecutor(Executor):

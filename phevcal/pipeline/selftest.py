@@ -47,13 +47,12 @@ def interrupt(params: dict, inputs: dict) -> dict:
 
 
 def fit_seeded(params: dict, inputs: dict) -> dict:
-    """A small seeded model fit: ridge regression on noisy data drawn from ``seed``.
+    """A small seeded model fit: ridge regression (numpy) on noisy data drawn from ``seed``.
 
     Returns the fitted coefficients and the held-out MAE, plus where it ran (pid, Ray worker id).
     The same seed gives the same numbers on any executor.
     """
     import numpy as np
-    from sklearn.linear_model import Ridge
 
     from phevcal.pipeline.executors import task_info
     seed = int(params.get("seed", 0))
@@ -61,8 +60,10 @@ def fit_seeded(params: dict, inputs: dict) -> dict:
     rng = np.random.default_rng(seed)
     X = rng.normal(size=(n, 3))
     y = X @ np.array([1.5, -2.0, 0.5]) + rng.normal(scale=0.1, size=n)
-    m = Ridge(alpha=float(params.get("alpha", 1.0))).fit(X[: n // 2], y[: n // 2])
-    mae = float(np.mean(np.abs(m.predict(X[n // 2:]) - y[n // 2:])))
-    return {"result": {"seed": seed, "coef": [float(c) for c in m.coef_], "test_mae": mae,
+    alpha = float(params.get("alpha", 1.0))
+    Xt, yt = X[: n // 2], y[: n // 2]
+    coef = np.linalg.solve(Xt.T @ Xt + alpha * np.eye(3), Xt.T @ yt)      # ridge, closed form
+    mae = float(np.mean(np.abs(X[n // 2:] @ coef - y[n // 2:])))
+    return {"result": {"seed": seed, "coef": [float(c) for c in coef], "test_mae": mae,
                        "where": task_info(), "driver_pid": int(os.environ.get("PHEVCAL_DRIVER_PID", "0"))},
             "metrics": {"test_mae": mae}}
