@@ -66,7 +66,7 @@ def test_engine_wot_capped_at_rated_power():
     p_kw = v.engine_map.max_torque_nm(s) * s * math.pi / 30 / 1000
     assert p_kw.max() <= 120.01 and p_kw.max() > 119  # linear interpolation of the 1/w cap overshoots < 0.01 kW
     trq_s = 270 / (75.2 * 1.356)
-    assert float(v.engine_map.max_torque_nm(1300)) == pytest.approx(57 * 1.356 * trq_s, rel=1e-6)
+    assert float(v.engine_map.max_torque_nm(1300)) == pytest.approx(57 * 1.356 * trq_s, rel=1e-5)  # CSV keeps 6 digits
     assert float(v.engine_map.max_torque_nm(5200)) == pytest.approx(120e3 / (5200 * math.pi / 30), rel=1e-3)
 
 
