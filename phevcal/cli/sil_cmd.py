@@ -59,7 +59,7 @@ def command(
     if reference:
         p = res["plant"]
         off = ref.offline(p, strategy, res["t"], res["v"], res["a"], res["dist"])
-        q = ref.quantised(p, strategy, res["t"], res["v"], res["a"], res["dist"], Codec(load_dbc(cfg.dbc)))
+        q = ref.quantised(p, strategy, res["t"], res["v"], res["a"], res["dist"], Codec(load_dbc(cfg.dbc)), plant)
     root = out or (artifacts_root() / "sil")
     doc = R.build(res, offline_rec=off, quantised_rec=q, run_id=R.run_id_for(res["cfg"]))
     run_dir = R.write(doc, root, res["controller_log"])
@@ -72,7 +72,8 @@ def command(
         typer.echo(f"SIL {d['strategy']} on {d['plant']['name']}, {d['cycle']['name']} ({d['cycle']['steps']} steps), "
                    f"{tm['mode']}{' x%g' % tm['speedup'] if tm['speedup'] else ''}, wall {tm['wall_s']:.1f} s")
         fl = r["fuel_l_per_100km"]
-        typer.echo(f"  fuel {r['fuel_g']:.1f} g ({fl:.3f} L/100 km), final SOC {r['soc_final_frac']:.4f}"
+        typer.echo(f"  fuel {r['fuel_g']:.1f} g ({fl:.3f} L/100 km; SOC-corrected "
+                   f"{r.get('corrected_fuel_l_per_100km', float('nan')):.3f}), final SOC {r['soc_final_frac']:.4f}"
                    if fl is not None else f"  fuel {r['fuel_g']:.1f} g, final SOC {r['soc_final_frac']:.4f}")
         if lat["n"]:
             typer.echo(f"  latency median {lat['median_s'] * 1e3:.2f} ms, p99 {lat['p99_s'] * 1e3:.2f} ms, "
@@ -83,8 +84,11 @@ def command(
             df = rr["difference"]
             extra = (f", within tolerance {rr['within_tolerance']}" if "within_tolerance" in rr
                      else f", identical {rr['identical']}")
+            cf = df.get("corrected_fuel_rel")
             typer.echo(f"  vs {key} in-process: fuel {rr['fuel_g']:.1f} g (diff {df['fuel_g_abs']:.3f} g, "
-                       f"{(df['fuel_rel'] or 0) * 100:.3f} %), max |dSOC| {df['soc_max_abs']:.2e}{extra}")
+                       f"{(df['fuel_rel'] or 0) * 100:.3f} %"
+                       + (f"; SOC-corrected {cf * 100:.3f} %" if cf is not None else "")
+                       + f"), max |dSOC| {df['soc_max_abs']:.2e}{extra}")
         typer.echo(f"  results: {d['run_dir']}/result.json")
 
     emit(summary, as_json, human)

@@ -34,7 +34,7 @@ import numpy as np
 
 from phevcal.errors import PhevcalError
 from phevcal.sil.dbc import Codec, Command, load_dbc, quantise_state
-from phevcal.sil.strategies import RuleBasedStrategy, make_strategy, plant_vehicle, resolve
+from phevcal.sil.strategies import RuleBasedStrategy, make_strategy, plant_vehicle
 
 SRC_CONTROLLER, SRC_FALLBACK = 0, 1
 
@@ -48,8 +48,6 @@ class SilConfig:
     realtime: bool = False
     speedup: float = 10.0
     dbc: str | None = None
-    preview_n: int = 30
-    preview_dt_s: float = 1.0
     timeout_s: float = 2.0  # lock-step deadline
     max_consecutive_misses: int = 10
     startup_timeout_s: float = 60.0
@@ -62,18 +60,33 @@ class SilConfig:
 
 
 def load_trace(cycle: str, dt_s: float, max_steps=None):
+    """The per-step trace with phevcal evaluate's convention (phevcal.evaluate.rollout.cycle_steps):
+    step k runs from sample k to k+1 at speed (v_k + v_k+1)/2 and acceleration (v_k+1 - v_k)/dt.
+    Returns (cycle, t_s, speed_mps, accel_mps2, remaining_m) with remaining_m[k] the distance still to go."""
     from phevcal.cycles import load_cycle
+    from phevcal.evaluate.rollout import cycle_steps
 
     cyc = load_cycle(cycle)
-    if cyc.time_s.size > 1 and not np.allclose(np.diff(cyc.time_s), dt_s):
-        cyc = cyc.resample(dt_s)
-    v = np.asarray(cyc.speed_mps, float)
-    a = np.asarray(cyc.accel_mps2(), float)
-    t = np.asarray(cyc.time_s, float)
+    v, a = cycle_steps(cyc, dt_s)
     if max_steps is not None:
-        v, a, t = v[:max_steps], a[:max_steps], t[:max_steps]
-    dist = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))]) if v.size > 1 else np.zeros(1)
-    return cyc, t, v, a, dist
+        if max_steps < 1:
+            raise PhevcalError(f"--max-steps must be >= 1, got {max_steps}", channel="--max-steps", fix="e.g. 100")
+        v, a = v[:max_steps], a[:max_steps]
+    if v.size < 1:
+        raise PhevcalError("the cycle has fewer than two samples", channel="--cycle", fix="use a longer cycle")
+    t = np.arange(v.size) * dt_s
+    rem = np.cumsum((v * dt_s)[::-1])[::-1]
+    return cyc, t, v, a, rem
+
+
+def preview_windows(v: np.ndarray, n: int, w: int) -> np.ndarray:
+    """(T, n): window j at step k = mean of v[k + j w : k + (j+1) w] (zero past the route end)."""
+    if n <= 0:
+        return np.zeros((v.size, 0))
+    vpad = np.concatenate([v, np.zeros(n * w)])
+    cs = np.concatenate([[0.0], np.cumsum(vpad)])
+    idx = np.arange(v.size)
+    return np.stack([(cs[idx + (j + 1) * w] - cs[idx + j * w]) / w for j in range(n)], axis=1)
 
 
 # --------------------------------------------------------------------------- transports
@@ -118,7 +131,8 @@ class BusTransport:
             except can.CanOperationError:
                 break
             if f is not None and f.arbitration_id == self._status_id:
-                return
+                _, v = self.codec.decode(f)
+                return int(v["PreviewReqLen"]), float(v["PreviewReqDt"])
             if not self.alive():
                 break
         raise PhevcalError("the controller did not report ready", channel="--strategy",
@@ -183,6 +197,7 @@ class InProcessTransport:
 
     def __init__(self, strategy, codec: Codec):
         self.strategy, self.codec = strategy, codec
+        self.preview = getattr(strategy, "preview", (0, 1.0))
         self._asm = None
         self.late_frames = self.bad_frames = 0
         self.compute_times_s: list[float] = []
@@ -200,6 +215,8 @@ class InProcessTransport:
         t = time.perf_counter()
         kind, value, mode = self.strategy.command(obs)
         cmd = self.codec.quantise_command(Command(kind, value, mode, step=step % 65536))
+        if cmd is None:
+            raise PhevcalError("the command does not survive DBC encoding", channel="EMS_Cmd")
         return cmd, t, time.perf_counter()
 
     def close(self):
@@ -209,45 +226,44 @@ class InProcessTransport:
 # --------------------------------------------------------------------------- the loop
 
 
-def run_loop(plant, t, v, a, dist, transport, codec: Codec, *, realtime=False, speedup=10.0, timeout_s=2.0,
-             preview_n=30, preview_dt_s=1.0, max_consecutive_misses=10, kill=None, log=None) -> dict:
+def run_loop(plant, t, v, a, rem, transport, codec: Codec, *, preview=(0, 1.0), realtime=False, speedup=10.0,
+             timeout_s=2.0, max_consecutive_misses=10, kill=None, log=None) -> dict:
     """Step the plant over a trace; every command comes through ``transport``. Returns the record."""
     log = log or (lambda m: None)
     n = v.size
     period = plant.dt_s / speedup if realtime else None
     fallback = RuleBasedStrategy(plant.veh).reset()
-    stride = max(1, int(round(preview_dt_s / plant.dt_s)))
+    n_prev, dt_prev = int(preview[0]), float(preview[1])
+    w = max(1, int(round(dt_prev / plant.dt_s)))
+    vfx = preview_windows(v, n_prev, w)
+    demand = plant.demand_kw(v, a)
+    plant.prepare(v, a)
     plant.reset()
-    soc = float(getattr(plant, "soc0", 0.34))
-    coolant = float(getattr(plant, "coolant0", 90.0))
+    soc, coolant = plant.soc0, plant.coolant0
     prev = {"eng_power_kw": 0.0, "eng_on": False, "mode": 0}
     rec = {k: np.zeros(n) for k in ("soc_frac", "fuel_rate_gps", "eng_power_kw", "bat_power_kw",
                                     "coolant_temp_c", "cmd_value", "p_bat_req_kw", "latency_s")}
     rec["mode"] = np.zeros(n, dtype=int)
+    rec["eng_on"] = np.zeros(n, dtype=bool)
     rec["source"] = np.zeros(n, dtype=int)
     rec["latency_s"][:] = np.nan
     faults: list[dict] = []
-    misses = 0
-    consecutive = 0
+    misses = consecutive = overruns = 0
     lost_at = None
-    overruns = 0
     t0 = time.perf_counter()
     for k in range(n):
         slot_start = t0 + k * period if realtime else time.perf_counter()
         if realtime and time.perf_counter() > slot_start + period:
             overruns += 1
-        demand = plant.demand_power_kw(v[k], a[k])
-        state = {"speed_mps": v[k], "accel_mps2": a[k], "demand_power_kw": demand,
+        state = {"speed_mps": v[k], "accel_mps2": a[k], "demand_power_kw": demand[k],
                  "eng_power_kw": prev["eng_power_kw"], "soc_frac": soc, "coolant_temp_c": coolant,
-                 "remaining_distance_m": max(0.0, dist[-1] - dist[k]), "eng_on": prev["eng_on"],
-                 "mode": prev["mode"]}
-        preview = v[k + stride::stride][:preview_n]
-        fb = fallback.command(dict(state, time_s=t[k]))  # kept warm on the exact state
+                 "remaining_distance_m": rem[k], "eng_on": prev["eng_on"], "mode": prev["mode"]}
+        fb = fallback.command(state)  # kept warm on the exact state
         if kill is not None:
             kill(k)
         cmd = None
         if lost_at is None:
-            frames = codec.encode_state(k, t[k], state, preview, preview_dt_s)
+            frames = codec.encode_state(k, t[k], state, vfx[k], dt_prev)
             deadline = (slot_start + period) if realtime else time.perf_counter() + timeout_s
             cmd, t_sent, t_recv = transport.exchange(k, frames, deadline)
             if cmd is not None:
@@ -272,7 +288,7 @@ def run_loop(plant, t, v, a, dist, transport, codec: Codec, *, realtime=False, s
         else:
             kind, value, mode = fb
             rec["source"][k] = SRC_FALLBACK
-        p_bat, mode_req = resolve(plant, kind, value, mode, v[k], a[k], soc)
+        p_bat, mode_req = plant.resolve(k, kind, value, mode, soc)
         out = plant.step(v[k], a[k], p_bat, mode_req)
         soc = float(out["soc_frac"])
         coolant = float(out.get("coolant_temp_c", coolant))
@@ -281,6 +297,7 @@ def run_loop(plant, t, v, a, dist, transport, codec: Codec, *, realtime=False, s
         rec["soc_frac"][k] = soc
         rec["fuel_rate_gps"][k] = float(out["fuel_rate_gps"])
         rec["eng_power_kw"][k] = prev["eng_power_kw"]
+        rec["eng_on"][k] = prev["eng_on"]
         rec["bat_power_kw"][k] = float(out.get("bat_power_kw", np.nan))
         rec["coolant_temp_c"][k] = coolant
         rec["mode"][k] = prev["mode"]
@@ -307,7 +324,7 @@ def _start_controller(cfg: SilConfig, bus, codec, log_path: Path, log):
         if cfg.drop_frac or cfg.delay_frac:
             cbus = FaultyBus(cbus, cfg.drop_frac, cfg.delay_frac, cfg.delay_s, seed=cfg.seed,
                              only_ids={codec.db.get_message_by_name("EMS_Cmd").frame_id})
-        strategy = make_strategy(cfg.strategy, plant_vehicle(cfg.plant)).reset()
+        strategy = make_strategy(cfg.strategy, plant_vehicle(cfg.plant), cfg.plant).reset()
         stop = threading.Event()
         th = threading.Thread(target=lambda: (serve(cbus, codec, strategy, stop=stop), cbus.shutdown()),
                               daemon=True, name="sil-controller")
@@ -336,7 +353,7 @@ def run_sil(cfg: SilConfig, log=None, workdir=None) -> dict:
     db = load_dbc(cfg.dbc)
     codec = Codec(db)
     plant = make_plant(cfg.plant)
-    make_strategy(cfg.strategy, plant.veh)  # fail here, clearly, before any process starts
+    make_strategy(cfg.strategy, plant.veh, cfg.plant)  # fail here, clearly, before any process starts
     cyc, t, v, a, dist = load_trace(cfg.cycle, plant.dt_s, cfg.max_steps)
     workdir = Path(workdir or tempfile.mkdtemp(prefix="phevcal-sil-run-"))
     log_path = workdir / "controller.log"
@@ -346,7 +363,7 @@ def run_sil(cfg: SilConfig, log=None, workdir=None) -> dict:
     try:
         proc, th, stop = _start_controller(cfg, bus, codec, log_path, log)
         tr = BusTransport(bus, codec, proc=proc, thread=th, stop=stop, log=log)
-        tr.wait_ready(cfg.startup_timeout_s)
+        preview = tr.wait_ready(cfg.startup_timeout_s)
 
         def kill(k):
             if cfg.kill_at_step is not None and k == cfg.kill_at_step and proc is not None and not killed:
@@ -357,9 +374,9 @@ def run_sil(cfg: SilConfig, log=None, workdir=None) -> dict:
 
         log(f"sil: {cfg.strategy} on {plant.name}, cycle {cyc.name} ({v.size} steps), bus {bus.channel_info}, "
             f"{'real time x%g' % cfg.speedup if cfg.realtime else 'lock-step'}")
-        run = run_loop(plant, t, v, a, dist, tr, codec, realtime=cfg.realtime, speedup=cfg.speedup,
-                       timeout_s=cfg.timeout_s, preview_n=cfg.preview_n, preview_dt_s=cfg.preview_dt_s,
-                       max_consecutive_misses=cfg.max_consecutive_misses, kill=kill, log=log)
+        run = run_loop(plant, t, v, a, dist, tr, codec, preview=preview, realtime=cfg.realtime, speedup=cfg.speedup,
+                       timeout_s=cfg.timeout_s, max_consecutive_misses=cfg.max_consecutive_misses, kill=kill, log=log)
+        run["preview"] = {"windows": preview[0], "window_s": preview[1]}
     finally:
         if tr is not None:
             tr.close()

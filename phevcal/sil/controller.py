@@ -25,8 +25,10 @@ def serve(bus, codec, strategy, *, idle_s: float = 30.0, log=None, stop=None) ->
 
     asm = StateAssembler(codec)
     alive = 0
-    for f in codec.encode_command(Command(kind=0, value=1.0, step=0, alive=0))[1:]:
-        bus.send(f)  # EMS_Status "ready"
+    n_prev, dt_prev = getattr(strategy, "preview", (0, 1.0))
+    for f in codec.encode_command(Command(kind=0, value=1.0, step=0, alive=0, preview_len=n_prev,
+                                          preview_dt_s=dt_prev))[1:]:
+        bus.send(f)  # EMS_Status "ready", with the preview this strategy needs
     last_frame = time.monotonic()
     while stop is None or not stop.is_set():
         try:
@@ -54,7 +56,8 @@ def serve(bus, codec, strategy, *, idle_s: float = 30.0, log=None, stop=None) ->
             kind, value, mode = None, 0.0, None
         alive += 1
         cmd = Command(kind=kind if kind is not None else 0, value=value, mode_req=mode, step=obs["step"],
-                      alive=alive, compute_time_s=time.perf_counter() - t0, fault_flags=flags)
+                      alive=alive, compute_time_s=time.perf_counter() - t0, fault_flags=flags,
+                      preview_len=n_prev, preview_dt_s=dt_prev)
         frames = codec.encode_command(cmd)
         try:
             for f in (frames if kind is not None else frames[1:]):
@@ -88,7 +91,7 @@ def main(argv=None) -> int:
 
     try:
         codec = Codec(load_dbc(a.dbc))
-        strategy = make_strategy(a.strategy, plant_vehicle(a.plant)).reset()
+        strategy = make_strategy(a.strategy, plant_vehicle(a.plant), a.plant).reset()
         bus = open_bus(a.channel, "client")
     except PhevcalError as e:
         log(f"error: {e}")

@@ -11,14 +11,18 @@ Frames (classic CAN, 8 bytes, 11-bit ids, little-endian / Intel signals):
 vehicle -> controller (sender ``PLANT``), once per plant step, in this order:
   ``PHEV_VehState1`` 0x110  speed, acceleration, demand power, engine power
   ``PHEV_VehState2`` 0x111  SOC, coolant temperature, remaining distance, engine on, mode
-  ``PHEV_SpdPreview`` 0x112 multiplexed: page p carries preview samples 3p, 3p+1, 3p+2
+  ``PHEV_SpdPreview`` 0x112 multiplexed: page p carries preview samples 3p, 3p+1, 3p+2; sample j
+                            is the mean route speed over the window [k + j Dt, k + (j+1) Dt) (Dt =
+                            PreviewDt; with Dt = the plant step, sample j is the speed of step k+j)
   ``PHEV_Sync``      0x10F  step counter and time; sent last: "the state of step k is complete"
 controller -> vehicle (sender ``EMS``), once per step, answering the Sync of step k:
   ``EMS_Cmd``        0x200  multiplexed by CmdType: 0 equivalence factor (ECMS, A-ECMS,
                             RL-ECMS), 1 engine power request (conventional RL), 2 battery power
                             request (rule-based); mode request; echo of step k; alive counter;
                             checksum
-  ``EMS_Status``     0x201  heartbeat counter, compute time, controller fault flags
+  ``EMS_Status``     0x201  heartbeat counter, compute time, controller fault flags, and the preview
+                            the controller needs (windows, window length); the first EMS_Status,
+                            sent once the strategy is loaded, means "ready"
 
 The quantisation of each signal is its scale (encode rounds to the nearest raw step, so a
 decoded value is within scale/2 of the sent one); ``quantisation()`` lists it.
@@ -81,7 +85,7 @@ def _preview_signals() -> tuple[Sig, ...]:
             k = p * PREVIEW_PER_PAGE + i
             sigs.append(Sig(f"PrevSpd{k:02d}", 8 + 16 * i, 16, False, 0.001, 0, 0, 65.535, "m/s",
                             f"preview_speed_mps[{k}]",
-                            f"vehicle speed expected {k + 1} preview steps ahead (PreviewDt each)",
+                            f"preview sample {k}: mean route speed over window {k} of length PreviewDt from now",
                             mux_ids=(p,)))
     return tuple(sigs)
 
@@ -92,7 +96,8 @@ MESSAGES: tuple[Msg, ...] = (
         Sig("SimTime", 16, 32, False, 0.001, 0, 0, 4294967.295, "s", "time_s", "simulated time of step k"),
         Sig("PreviewLen", 48, 8, False, 1, 0, 0, PREVIEW_MAX, "", "preview_len",
             "number of valid preview samples sent in PHEV_SpdPreview"),
-        Sig("PreviewDt", 56, 8, False, 0.1, 0, 0, 25.5, "s", "preview_dt_s", "spacing of the preview samples"),
+        Sig("PreviewDt", 56, 8, False, 0.5, 0, 0, 127.5, "s", "preview_dt_s",
+            "length of each preview window (sample j = mean route speed over [k + j*Dt, k + (j+1)*Dt))"),
     ), "sent last each step: the vehicle state of step k is complete, answer with EMS_Cmd"),
     Msg(0x110, "PHEV_VehState1", "PLANT", "EMS", (
         Sig("VehSpd", 0, 16, False, 0.001, 0, 0, 65.535, "m/s", "speed_mps", "vehicle speed v"),
@@ -137,8 +142,12 @@ MESSAGES: tuple[Msg, ...] = (
         Sig("ComputeTime", 8, 16, False, 10e-6, 0, 0, 0.65535, "s", "compute_time_s",
             "controller compute time for this step (10 us resolution, saturates at 0.655 s)"),
         Sig("FaultFlags", 24, 8, False, 1, 0, 0, 255, "", "fault_flags",
-            "bit0 policy error (fallback command sent), bit1 input out of range"),
-    ), "controller heartbeat and status"),
+            "bit0 policy error (no command sent for this step)"),
+        Sig("PreviewReqLen", 32, 8, False, 1, 0, 0, PREVIEW_MAX, "", "preview_req_len",
+            "number of preview windows the controller needs"),
+        Sig("PreviewReqDt", 40, 8, False, 0.5, 0, 0, 127.5, "s", "preview_req_dt_s",
+            "preview window length the controller needs"),
+    ), "controller heartbeat, status and the preview it needs"),
 )
 
 # What phevcal needs from a DBC: message -> {signal: unit}. A user DBC may add signals/frames.
@@ -256,6 +265,8 @@ class Command:
     alive: int = 0
     compute_time_s: float = 0.0
     fault_flags: int = 0
+    preview_len: int = 0
+    preview_dt_s: float = 1.0
 
 
 @dataclass
@@ -338,7 +349,8 @@ class Codec:
         data[7] = checksum(bytes(data))
         f1 = can.Message(arbitration_id=m.frame_id, data=bytes(data), is_extended_id=False)
         f2 = self._frame("EMS_Status", {"Heartbeat": cmd.alive % 256, "ComputeTime": cmd.compute_time_s,
-                                        "FaultFlags": cmd.fault_flags})
+                                        "FaultFlags": cmd.fault_flags, "PreviewReqLen": cmd.preview_len,
+                                        "PreviewReqDt": cmd.preview_dt_s})
         return [f1, f2]
 
     def decode_command(self, frame) -> Command | None:

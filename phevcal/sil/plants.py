@@ -1,23 +1,24 @@
-"""The vehicle side of the SIL bench: a plant that steps at 1 s and reports what the DBC carries.
+"""The vehicle side of the SIL bench: the plant, its road-load demand and its powertrain controller.
 
-``make_plant(spec)`` accepts:
+``make_plant(spec)`` accepts what ``phevcal evaluate --plant`` accepts (through
+``phevcal.evaluate.plants.load_plant``, so that SIL and the offline evaluation run the *same* plant
+with the same identity):
 
-``physics``   the nominal ``phevcal.physics.plant.PhysicsPlant`` of ``phevcal/vehicles/paper_phev.toml``
-``analytic``  the small analytic powertrain of ``phevcal.control.analytic`` (Willans engine,
-              constant electric efficiency, loss-free battery) -- for fast tests of the bench
-              itself; it is not a model of the paper's vehicle
-``NAME[@VERSION]`` or a path: a hybrid plant artifact (``phevcal.plant.load_plant``)
+``physics``        the nominal ``PhysicsPlant`` of ``phevcal/vehicles/paper_phev.toml``
+``quasi-static``   the quasi-static model of the same vehicle (map fuel, warm coolant; fast)
+``NAME[@VERSION]`` or a path: a hybrid plant artifact (physics + declared effects + residual models)
 
-Every plant offers: ``veh``, ``dt_s``, ``name``, ``fingerprint`` (identifies the plant a
-strategy artifact was built for), ``candidates`` (the quasi-static kernel the ECMS core uses, or
-None for the physics default), ``reset()``, ``demand_power_kw(v, a)`` and ``step(v, a, p_bat_req_kw,
-mode_req) -> dict`` with at least ``soc_frac, fuel_rate_gps, eng_power_kw, coolant_temp_c,
-eng_on, mode, bat_power_kw, demand_power_kw``.
+plus ``analytic``: the small analytic powertrain of ``phevcal.control.analytic`` (Willans engine,
+constant electric efficiency, loss-free battery) -- for fast tests of the bench itself; it is not a
+model of the paper's vehicle.
+
+The plant process also runs the vehicle's powertrain controller: the ECMS core that turns an
+equivalence factor into the power split, and the engine-power -> battery-power conversion of
+conventional RL, both over the known route's candidates (``CycleCandidates``), exactly as the
+offline evaluation and the RL environments do.
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 
@@ -33,92 +34,95 @@ def _f(x) -> float:
     return float(np.asarray(x, dtype=float).reshape(-1)[0])
 
 
-class AnalyticSilPlant:
-    """Plant over ``phevcal.control.analytic`` (for bench tests; see module doc)."""
+def analytic_handle():
+    """A PlantHandle over phevcal.control.analytic (bench tests only)."""
+    from phevcal.control import analytic
+    from phevcal.evaluate.plants import PlantHandle
+    from phevcal.evaluate.rollout import QuasiStaticPlant
 
-    name = "analytic"
+    veh = analytic.vehicle()
 
-    def __init__(self, dt_s: float = 1.0, soc0_frac: float = SOC0_FRAC):
-        from phevcal.control import analytic
+    def factory(dt_s=1.0):
+        return QuasiStaticPlant(veh, dt_s, candidates=analytic.evaluate_candidates)
 
-        self._a = analytic
-        self.veh = analytic.vehicle()
+    sha = sha256_json({"plant": "analytic", "eta": analytic.ETA_WILLANS, "loss": analytic.P_LOSS_KW,
+                       "elec": analytic.ETA_ELEC})
+    return PlantHandle("analytic", "analytic", veh, factory, sha, {}, candidates=analytic.evaluate_candidates,
+                       demand_fn=analytic.demand_kw, soc_dot=analytic.soc_dot_per_s,
+                       power_feasible=lambda p, s: np.abs(np.asarray(p, float)) <= analytic.P_BAT_MAX_KW + 1e-9)
+
+
+def plant_handle(spec: str):
+    if spec == "analytic":
+        return analytic_handle()
+    from phevcal.evaluate.plants import load_plant
+
+    return load_plant(spec or "physics")
+
+
+class SilPlant:
+    """One plant for the bench: ``reset``, ``prepare(v, a)`` (the route), ``step``, ``resolve``."""
+
+    def __init__(self, handle, dt_s: float = 1.0, soc0_frac=SOC0_FRAC, coolant0_c=COOLANT0_C, ambient_c=AMBIENT_C):
+        self.handle = handle
+        self.veh = handle.veh
         self.dt_s = float(dt_s)
-        self.soc0 = float(soc0_frac)
-        self.candidates = analytic.evaluate_candidates
-        self.fingerprint = sha256_json({"plant": "analytic", "eta": analytic.ETA_WILLANS,
-                                        "loss": analytic.P_LOSS_KW, "elec": analytic.ETA_ELEC})
-        self.reset()
+        self.plant = handle.make(self.dt_s)
+        self.name = handle.ref
+        self.fingerprint = handle.sha256
+        self.candidates = handle.candidates
+        self.soc0, self.coolant0, self.ambient = float(soc0_frac), float(coolant0_c), float(ambient_c)
+        if handle.demand_fn is not None:
+            self._demand = handle.demand_fn
+        else:
+            from phevcal.evaluate.rollout import default_demand_fn
+
+            self._demand = default_demand_fn(self.veh)
+        self.cc = None
+
+    def demand_kw(self, speed_mps, accel_mps2) -> np.ndarray:
+        return np.asarray(self._demand(np.asarray(speed_mps, float), np.asarray(accel_mps2, float)), float)
+
+    def prepare(self, speed_mps, accel_mps2):
+        """The known route: ECMS candidates of every step (as evaluate and the envs use them)."""
+        from phevcal.control.ecms import battery_power_grid_kw
+
+        self.cc = self.handle.cycle_candidates(speed_mps, accel_mps2, p_bat_grid_kw=battery_power_grid_kw(self.veh),
+                                               soc_nominal_frac=self.soc0, dt_s=self.dt_s)
+        return self.cc
 
     def reset(self):
-        self.soc = self.soc0
+        self.plant.reset(soc_frac=self.soc0, coolant_temp_c=self.coolant0, ambient_temp_c=self.ambient)
         return self
-
-    def demand_power_kw(self, speed_mps, accel_mps2) -> float:
-        return _f(self._a.demand_kw(speed_mps, accel_mps2))
-
-    def step(self, speed_mps, accel_mps2, p_bat_req_kw, mode_req=None) -> dict:
-        c = self._a.evaluate_candidates(self.veh, speed_mps, accel_mps2, p_bat_req_kw, self.soc)
-        self.soc = self.soc + _f(c["soc_dot_per_s"]) * self.dt_s
-        p_eng = _f(c["eng_power_kw"])
-        return {"soc_frac": self.soc, "fuel_rate_gps": _f(c["fuel_rate_gps"]), "eng_power_kw": p_eng,
-                "coolant_temp_c": COOLANT0_C, "eng_on": p_eng > 0, "mode": int(_f(c["mode"])),
-                "bat_power_kw": _f(c["p_bat_kw"]), "demand_power_kw": self.demand_power_kw(speed_mps, accel_mps2),
-                "mot_power_kw": 0.0, "gen_power_kw": 0.0}
-
-
-class PhysicsSilPlant:
-    """The nominal physics plant (``phevcal.physics.plant.PhysicsPlant``, docs/CONTRACTS.md)."""
-
-    def __init__(self, vehicle="paper_phev", dt_s: float = 1.0, soc0_frac: float = SOC0_FRAC,
-                 coolant0_c: float = COOLANT0_C, plant=None, name="physics", fingerprint=None):
-        try:
-            from phevcal.physics import road_load
-            from phevcal.physics.plant import PhysicsPlant
-            from phevcal.vehicles import load_vehicle
-        except ImportError as e:
-            raise PhevcalError(f"the physics plant is not available yet ({e})", channel="--plant",
-                               fix="use --plant analytic until phevcal.physics.plant lands") from None
-        self.veh = load_vehicle(vehicle) if plant is None else plant.veh
-        self._road = road_load
-        self.dt_s = float(dt_s)
-        self.plant = plant if plant is not None else PhysicsPlant(self.veh, dt_s=self.dt_s)
-        self.soc0, self.coolant0 = float(soc0_frac), float(coolant0_c)
-        self.candidates = None
-        self.name = name
-        vd = self.veh.to_dict() if hasattr(self.veh, "to_dict") else str(self.veh)
-        self.fingerprint = fingerprint or sha256_json({"plant": "physics", "vehicle": vd})
-        self.reset()
-
-    def reset(self):
-        self.plant.reset(soc_frac=self.soc0, coolant_temp_c=self.coolant0, ambient_temp_c=AMBIENT_C)
-        return self
-
-    def demand_power_kw(self, speed_mps, accel_mps2) -> float:
-        return _f(self._road.wheel_demand(self.veh, speed_mps, accel_mps2)["power_kw"])
 
     def step(self, speed_mps, accel_mps2, p_bat_req_kw, mode_req=None) -> dict:
         out = self.plant.step(speed_mps, accel_mps2, p_bat_req_kw, mode_req)
-        r = {k: (_f(v) if np.ndim(v) <= 1 and not isinstance(v, (str, bool)) else v) for k, v in out.items()
-             if np.isscalar(v) or np.ndim(v) <= 1}
-        r["eng_on"] = bool(_f(out.get("eng_on", _f(out.get("eng_power_kw", 0.0)) > 0)))
-        r["mode"] = int(_f(out.get("mode", 0)))
-        r.setdefault("demand_power_kw", self.demand_power_kw(speed_mps, accel_mps2))
+        r = {}
+        for k, v in out.items():
+            if isinstance(v, (bool, np.bool_)):
+                r[k] = bool(v)
+            elif np.ndim(v) <= 1 and np.size(v) >= 1 and np.asarray(v).dtype.kind in "biuf":
+                r[k] = _f(v)
+        r["eng_on"] = bool(r.get("eng_on", r.get("eng_power_kw", 0.0) > 0))
+        r["mode"] = int(r.get("mode", 0))
         return r
 
+    def resolve(self, k: int, kind: int, value: float, mode_req, soc_frac):
+        """A command -> the plant input (p_bat_req_kw, mode_req), by the vehicle's powertrain controller."""
+        from phevcal.sil.dbc import CMD_BAT_PWR, CMD_ENG_PWR, CMD_EF
 
-def make_plant(spec: str, dt_s: float = 1.0):
-    spec = spec or "physics"
-    if spec == "analytic":
-        return AnalyticSilPlant(dt_s=dt_s)
-    if spec == "physics":
-        return PhysicsSilPlant("paper_phev", dt_s=dt_s)
-    # a hybrid plant artifact
-    try:
-        from phevcal.plant import load_plant
-    except ImportError:
-        raise PhevcalError(f"plant '{spec}': hybrid plant artifacts are not available yet (phevcal.plant)",
-                           channel="--plant", fix="use --plant physics or --plant analytic") from None
-    hp = load_plant(spec)
-    fp = getattr(hp, "sha256", None) or getattr(hp, "fingerprint", None) or sha256_json(str(Path(spec)))
-    return PhysicsSilPlant(plant=hp, dt_s=dt_s, name=f"plant:{spec}", fingerprint=fp)
+        if kind == CMD_BAT_PWR:
+            return float(value), mode_req
+        if self.cc is None:
+            raise RuntimeError("call prepare(v, a) first")
+        if kind == CMD_EF:
+            o = self.cc.split(k, soc_frac, value)
+        elif kind == CMD_ENG_PWR:
+            o = self.cc.nearest_engine_power(k, soc_frac, value)
+        else:
+            raise ValueError(kind)
+        return _f(o["p_bat_req_kw"]), (int(_f(o["mode"])) if mode_req is None else mode_req)
+
+
+def make_plant(spec: str, dt_s: float = 1.0) -> SilPlant:
+    return SilPlant(plant_handle(spec), dt_s=dt_s)

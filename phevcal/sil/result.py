@@ -33,22 +33,43 @@ def histogram(lat_s: np.ndarray) -> dict:
     return {"edges_s": edges, "counts": counts.tolist()}
 
 
-def fuel_summary(rec: dict, dt_s: float, distance_km: float) -> dict:
+def fuel_summary(rec: dict, dt_s: float, distance_km: float, veh=None) -> dict:
+    """Fuel, L/100 km, final SOC and -- with the vehicle -- phevcal evaluate's Table-5 score
+    (SAE J1711-style SOC-corrected fuel, engine starts, ...) from the same scorer."""
     fuel_g = float(np.sum(rec["fuel_rate_gps"]) * dt_s)
     litres = fuel_g / GASOLINE_DENSITY_GPL
-    return {"fuel_g": fuel_g, "fuel_l_per_100km": (litres / distance_km * 100.0) if distance_km > 0 else None,
-            "soc_final_frac": float(rec["soc_frac"][-1]) if rec["soc_frac"].size else None}
+    out = {"fuel_g": fuel_g, "fuel_l_per_100km": (litres / distance_km * 100.0) if distance_km > 0 else None,
+           "soc_final_frac": float(rec["soc_frac"][-1]) if rec["soc_frac"].size else None}
+    if veh is not None:
+        from phevcal.evaluate import metrics as M
+        from phevcal.evaluate.compare import scoring_for
+        from phevcal.sil.strategies import SOC_TARGET_FRAC
+
+        tr = {k: rec[k] for k in ("fuel_rate_gps", "soc_frac", "eng_on", "bat_power_kw", "eng_power_kw") if k in rec}
+        sc = M.score_trace(tr, dt_s=dt_s, distance_km=distance_km, sc=scoring_for(veh, SOC_TARGET_FRAC))
+        out["corrected_fuel_l_per_100km"] = sc["corrected_fuel_l_per_100km"]
+        out["engine_starts"] = sc["engine_starts"]
+        out["score"] = sc
+    return out
 
 
-def difference(sil: dict, ref: dict, dt_s: float) -> dict:
+def difference(sil: dict, ref: dict, dt_s: float, sil_sum=None, ref_sum=None) -> dict:
     fs = float(np.sum(sil["fuel_rate_gps"]) * dt_s)
     fr = float(np.sum(ref["fuel_rate_gps"]) * dt_s)
+    corr = None
+    if sil_sum and ref_sum and "corrected_fuel_l_per_100km" in sil_sum and ref_sum["corrected_fuel_l_per_100km"]:
+        c1, c0 = sil_sum["corrected_fuel_l_per_100km"], ref_sum["corrected_fuel_l_per_100km"]
+        corr = abs(c1 - c0) / c0
+    has_mode = "mode" in ref and np.all(np.asarray(ref["mode"]) >= 0)
     return {"fuel_g_abs": abs(fs - fr), "fuel_rel": abs(fs - fr) / fr if fr > 0 else (0.0 if fs == 0 else None),
+            "corrected_fuel_rel": corr,
             "soc_max_abs": float(np.max(np.abs(sil["soc_frac"] - ref["soc_frac"]))),
             "soc_final_abs": float(abs(sil["soc_frac"][-1] - ref["soc_frac"][-1])),
             "eng_power_kw_max_abs": float(np.max(np.abs(sil["eng_power_kw"] - ref["eng_power_kw"]))),
             "fuel_rate_gps_max_abs": float(np.max(np.abs(sil["fuel_rate_gps"] - ref["fuel_rate_gps"]))),
-            "mode_mismatch_steps": int(np.sum(sil["mode"] != ref["mode"]))}
+            "mode_mismatch_steps": int(np.sum(sil["mode"] != ref["mode"])) if has_mode else None,
+            "eng_on_mismatch_steps": int(np.sum(np.asarray(sil["eng_on"]) != np.asarray(ref["eng_on"])))
+            if "eng_on" in ref else None}
 
 
 # Tolerance of "SIL equals the offline run" (stated in docs/sil.md): the DBC quantises the state
@@ -57,15 +78,23 @@ def difference(sil: dict, ref: dict, dt_s: float) -> dict:
 # its half-step; over a cycle that bounds the SOC drift by n * 0.005 kW * dt / (U_nom * Q)
 # (< 1e-4 on a WLTC). A discrete decision (engine on/off, mode, the ECMS grid argmin) may flip
 # where the exact state sits within half a quantum of a threshold; such a flip changes a few
-# steps. The tolerance below allows that: fuel within 0.5 %, SOC within 0.002 at every step.
-TOLERANCE = {"fuel_rel": 5e-3, "soc_max_abs": 2e-3}
+# steps and trades fuel against SOC at the equivalence factor, so the check compares SOC-corrected
+# fuel (phevcal evaluate's J1711-style score): within 0.5 %, and SOC within 0.002 at every step.
+TOLERANCE = {"corrected_fuel_rel": 5e-3, "soc_max_abs": 2e-3}
+
+
+def within(d: dict) -> bool:
+    c = d.get("corrected_fuel_rel")
+    c = d["fuel_rel"] if c is None else c
+    return bool(c is not None and c <= TOLERANCE["corrected_fuel_rel"] and d["soc_max_abs"] <= TOLERANCE["soc_max_abs"])
 
 
 def build(res: dict, *, offline_rec=None, quantised_rec=None, run_id=None) -> dict:
     cfg, run, plant, cyc = res["cfg"], res["run"], res["plant"], res["cycle"]
     rec = run["rec"]
     dt = plant.dt_s
-    dist_km = float(res["dist"][-1] / 1000.0)
+    dist_km = float(res["dist"][0] / 1000.0)
+    veh = plant.veh
     lat = rec["latency_s"]
     deadline_s = dt / cfg["speedup"] if cfg["realtime"] else cfg["timeout_s"]
     dbc_path = Path(res["dbc_path"] or DEFAULT_DBC)
@@ -97,7 +126,8 @@ def build(res: dict, *, offline_rec=None, quantised_rec=None, run_id=None) -> di
                             "kill_at_step": cfg["kill_at_step"], "seed": cfg["seed"]},
         "faults": run["faults"],
         "saturated_signals": run["saturated"],
-        "result": fuel_summary(rec, dt, dist_km),
+        "preview": run.get("preview"),
+        "result": fuel_summary(rec, dt, dist_km, veh),
         "reference": {},
         "trajectory": {"time_s": res["t"].tolist(), "speed_mps": res["v"].tolist(),
                        "soc_frac": rec["soc_frac"].tolist(), "fuel_rate_gps": rec["fuel_rate_gps"].tolist(),
@@ -106,11 +136,10 @@ def build(res: dict, *, offline_rec=None, quantised_rec=None, run_id=None) -> di
                        "latency_s": [None if not np.isfinite(x) else float(x) for x in lat]},
     }
     if offline_rec is not None:
-        d = difference(rec, offline_rec, dt)
-        out["reference"]["offline"] = dict(fuel_summary(offline_rec, dt, dist_km), difference=d, tolerance=TOLERANCE,
-                                           within_tolerance=bool(d["fuel_rel"] is not None
-                                                                 and d["fuel_rel"] <= TOLERANCE["fuel_rel"]
-                                                                 and d["soc_max_abs"] <= TOLERANCE["soc_max_abs"]))
+        fs = fuel_summary(offline_rec, dt, dist_km, veh)
+        d = difference(rec, offline_rec, dt, out["result"], fs)
+        out["reference"]["offline"] = dict(fs, difference=d, tolerance=TOLERANCE,
+                                           within_tolerance=within(d))
         out["trajectory"]["soc_offline_frac"] = offline_rec["soc_frac"].tolist()
         out["trajectory"]["fuel_rate_offline_gps"] = offline_rec["fuel_rate_gps"].tolist()
     if quantised_rec is not None:
@@ -118,6 +147,8 @@ def build(res: dict, *, offline_rec=None, quantised_rec=None, run_id=None) -> di
         same = bool(np.array_equal(rec["soc_frac"], quantised_rec["soc_frac"])
                     and np.array_equal(rec["fuel_rate_gps"], quantised_rec["fuel_rate_gps"]))
         out["reference"]["quantised"] = dict(fuel_summary(quantised_rec, dt, dist_km), difference=d, identical=same)
+    for r in out["reference"].values():
+        r.pop("score", None)
     return out
 
 

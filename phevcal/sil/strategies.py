@@ -1,4 +1,4 @@
-"""Controller-side strategies and the plant-side command resolver of the SIL bench.
+"""Controller-side strategies of the SIL bench (the plant side resolves commands: phevcal.sil.plants).
 
 The split of work follows the paper's RL-ECMS architecture (Fig. 9): the energy-management
 controller decides a *supervisory* quantity and sends it over CAN; the vehicle's powertrain
@@ -18,8 +18,8 @@ onnx:PATH     whatever the ONNX policy   as above, by the declared command kind
 ============  =========================  ===============================================
 
 Specs: ``ecms:1.25`` (lambda), ``a-ecms:1.0,5.0,0.1`` (lambda0, Kp, Ki per s).
-Agents (``rl-ecms:REF``, ``rl:REF``) load from their artifact when phevcal's agent room provides
-one; until then they are reported as not available.
+Agents (``rl-ecms:REF``, ``rl:REF``) load from their artifact (``phevcal train-agent``), ``onnx:PATH``
+from an exported policy; see ``phevcal.sil.agents``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,9 @@ from __future__ import annotations
 import numpy as np
 
 from phevcal.errors import PhevcalError
-from phevcal.sil.dbc import CMD_BAT_PWR, CMD_ENG_PWR, CMD_EF
+from phevcal.sil.dbc import CMD_BAT_PWR, CMD_EF
+
+SOC_TARGET_FRAC = 0.34  # the paper's HIL target (and phevcal evaluate's default)
 
 
 def _f(x) -> float:
@@ -35,21 +37,10 @@ def _f(x) -> float:
 
 
 def plant_vehicle(plant_spec: str):
-    """The vehicle parameters a controller needs, without building the plant."""
-    if plant_spec == "analytic":
-        from phevcal.control import analytic
+    """The vehicle parameters a controller needs (from the same plant reference the bench uses)."""
+    from phevcal.sil.plants import plant_handle
 
-        return analytic.vehicle()
-    if plant_spec in (None, "", "physics"):
-        try:
-            from phevcal.vehicles import load_vehicle
-        except ImportError as e:
-            raise PhevcalError(f"vehicle parameters not available yet ({e})", channel="--plant",
-                               fix="use --plant analytic") from None
-        return load_vehicle("paper_phev")
-    from phevcal.sil.plants import make_plant
-
-    return make_plant(plant_spec).veh
+    return plant_handle(plant_spec).veh
 
 
 def _obs_for_control(obs: dict) -> dict:
@@ -60,6 +51,7 @@ def _obs_for_control(obs: dict) -> dict:
 
 class RuleBasedStrategy:
     kind = CMD_BAT_PWR
+    preview = (0, 1.0)  # (windows, window length s) the strategy needs
 
     def __init__(self, veh, params=None):
         from phevcal.control.rule_based import RuleBasedController
@@ -68,7 +60,7 @@ class RuleBasedStrategy:
         self.ctl = RuleBasedController(veh, params)
 
     def reset(self):
-        self.ctl.reset()
+        self.ctl.reset(soc_target_frac=SOC_TARGET_FRAC)
         return self
 
     def command(self, obs):
@@ -78,6 +70,7 @@ class RuleBasedStrategy:
 
 class ConstantLambdaStrategy:
     kind = CMD_EF
+    preview = (0, 1.0)
 
     def __init__(self, lam: float):
         from phevcal.control.ecms import LAMBDA_MAX, LAMBDA_MIN
@@ -97,12 +90,12 @@ class ConstantLambdaStrategy:
 
 class AECMSStrategy:
     kind = CMD_EF
+    preview = (0, 1.0)
 
-    def __init__(self, veh, lam0=1.0, kp=5.0, ki=0.1):
-        from phevcal.control import _vehicle as V
+    def __init__(self, veh, lam0=1.0, kp=5.0, ki=0.1):  # the defaults of phevcal.control.aecms
         from phevcal.control.aecms import PILambda
 
-        self.pi = PILambda(lam0, kp, ki, V.soc_target(veh))
+        self.pi = PILambda(lam0, kp, ki, SOC_TARGET_FRAC)
         self.name = f"a-ecms:{lam0:g},{kp:g},{ki:g}"
         self.params = (float(lam0), float(kp), float(ki))
 
@@ -129,7 +122,7 @@ def _numbers(rest: str, n: int, spec: str) -> list[float]:
 STRATEGIES = ("rule-based", "ecms[:LAMBDA]", "a-ecms[:LAMBDA0,KP,KI]", "rl-ecms:AGENT", "rl:AGENT", "onnx:PATH")
 
 
-def make_strategy(spec: str, veh):
+def make_strategy(spec: str, veh, plant_spec: str = "physics"):
     """Controller-side strategy from its spec (see module doc)."""
     name, _, rest = spec.partition(":")
     if name in ("rule-based", "rule_based", "rb"):
@@ -143,24 +136,5 @@ def make_strategy(spec: str, veh):
     if name in ("rl-ecms", "rl", "agent", "onnx"):
         from phevcal.sil import agents
 
-        return agents.make_agent_strategy(name, rest, veh)
+        return agents.make_agent_strategy(name, rest, veh, plant_spec)
     raise PhevcalError(f"unknown strategy '{spec}'", channel="--strategy", fix=f"use one of {list(STRATEGIES)}")
-
-
-# --------------------------------------------------------------------------- plant side
-
-
-def resolve(plant, kind: int, value: float, mode_req, speed_mps, accel_mps2, soc_frac):
-    """A command (kind, value, mode) -> the plant's input (p_bat_req_kw, mode_req)."""
-    if kind == CMD_BAT_PWR:
-        return float(value), mode_req
-    if kind == CMD_EF:
-        from phevcal.control.ecms import ecms_split
-
-        o = ecms_split(plant.veh, speed_mps, accel_mps2, soc_frac, value, dt_s=plant.dt_s,
-                       candidates=plant.candidates)
-        return _f(o["p_bat_kw"]), (int(_f(o["mode"])) if mode_req is None else mode_req)
-    if kind == CMD_ENG_PWR:
-        # conventional RL: the engine delivers the request, the battery the rest of the demand
-        return plant.demand_power_kw(speed_mps, accel_mps2) - float(value), mode_req
-    raise ValueError(kind)

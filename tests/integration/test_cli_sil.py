@@ -14,13 +14,19 @@ from phevcal.cli.main import app
 runner = CliRunner()
 
 
+@pytest.fixture(autouse=True)
+def _home(tmp_path, monkeypatch):
+    monkeypatch.setenv("PHEVCAL_HOME", str(tmp_path / "home"))
+    monkeypatch.delenv("PHEVCAL_DB", raising=False)
+
+
 @pytest.fixture
 def short_cycle(tmp_path):
-    """The first 150 s of UDDS (two hills, stops, up to ~90 km/h)."""
+    """The first 150 samples of US06 (149 plant steps: hard accelerations, the engine runs)."""
     from phevcal.cycles import load_cycle
 
-    c = load_cycle("udds")
-    p = tmp_path / "udds150.csv"
+    c = load_cycle("us06")
+    p = tmp_path / "us06_150.csv"
     p.write_text("time_s,speed_mps\n" + "".join(f"{t:g},{v:.4f}\n" for t, v in zip(c.time_s[:150], c.speed_mps[:150])))
     return p
 
@@ -43,16 +49,16 @@ def test_lockstep_equals_in_process(tmp_path, short_cycle, strategy, bus):
     s, doc = _doc(r)
     assert doc["schema"] == "phevcal.sil.result/1"
     assert doc["deadline_misses"] == 0 and doc["fallback_steps"] == 0
-    assert doc["cycle"]["steps"] == 150 and len(doc["trajectory"]["soc_frac"]) == 150
+    assert doc["cycle"]["steps"] == 149 and len(doc["trajectory"]["soc_frac"]) == 149
     # the bus adds nothing beyond the DBC quantisation: bit-identical to the quantised in-process run
     assert doc["reference"]["quantised"]["identical"] is True
     # and the DBC quantisation keeps it within the stated tolerance of the offline controller
     off = doc["reference"]["offline"]
     assert off["within_tolerance"] is True
-    assert off["difference"]["fuel_rel"] <= off["tolerance"]["fuel_rel"]
+    assert off["difference"]["corrected_fuel_rel"] <= off["tolerance"]["corrected_fuel_rel"]
     assert doc["result"]["fuel_g"] > 0
-    assert doc["latency"]["n"] == 150 and doc["latency"]["max_s"] < 2.0
-    assert sum(doc["latency_hist"]["counts"]) == 150
+    assert doc["latency"]["n"] == 149 and doc["latency"]["max_s"] < 2.0
+    assert sum(doc["latency_hist"]["counts"]) == 149
 
 
 def test_sil_differs_when_the_strategy_differs(tmp_path, short_cycle):
@@ -87,7 +93,7 @@ def test_faults_fall_back_and_report(tmp_path, short_cycle):
     assert doc["deadline_misses"] == before + 1
     kinds = {f["kind"] for f in doc["faults"]}
     assert kinds == {"deadline_miss", "controller_lost"}
-    assert doc["result"]["fuel_g"] > 0 and len(doc["trajectory"]["soc_frac"]) == 150
+    assert doc["result"]["fuel_g"] > 0 and len(doc["trajectory"]["soc_frac"]) == 149
     assert doc["reference"]["quantised"]["identical"] is False
 
 
@@ -98,7 +104,9 @@ def test_bad_input_clear_errors_and_nothing_written(tmp_path, short_cycle):
         (["--bus", "tcp:192.168.1.5:4000"], 2, "not loopback"),
         (["--bus", "socketcan:phevcalnope0"], 2, "cannot open CAN channel"),
         (["--drop-frac", "1.5"], 2, "fraction"),
-        (["--strategy", "rl-ecms:nope"], 3, "not wired"),
+        (["--strategy", "rl-ecms:nope"], 2, "no agent named 'nope'"),
+        (["--strategy", "rl-ecms"], 2, "needs an agent"),
+        (["--strategy", "onnx:/nonexistent/policy.onnx"], 2, "ONNX policy not found"),
     ):
         r = _sil(tmp_path, "--cycle", str(short_cycle), *args)
         assert r.exit_code == code, (args, r.output)
