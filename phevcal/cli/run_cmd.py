@@ -56,7 +56,7 @@ def run_pipeline(pipeline: str, *, as_json: bool, dry_run: bool, only, force, db
     ex = make_executor(executor, address, workers)
 
     def progress(i, n, name, what):
-        log(f"[{i + 1}/{n}] {name}: {what}")
+        log(f"[{i + 1}/{n}] {name}: {what}" if i >= 0 else f"      {name}: {what}")
 
     runner = Runner(spec, store, only=_split(only), force=_split(force), argv=argv,
                     progress=progress, executor=ex)

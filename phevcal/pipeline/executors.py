@@ -44,7 +44,8 @@ def task_info() -> dict:
 class Executor:
     name = "base"
 
-    def map(self, fn: Callable, items: Iterable) -> list:
+    def map(self, fn: Callable, items: Iterable, progress: Callable | None = None) -> list:
+        """Results in item order; ``progress(done, total)`` after each task finishes."""
         raise NotImplementedError
 
     def shutdown(self) -> None:
@@ -59,8 +60,14 @@ class SerialExecutor(Executor):
 
     name = "serial"
 
-    def map(self, fn, items):
-        return [fn(x) for x in items]
+    def map(self, fn, items, progress=None):
+        items = list(items)
+        out = []
+        for x in items:
+            out.append(fn(x))
+            if progress:
+                progress(len(out), len(items))
+        return out
 
 
 class LocalExecutor(Executor):
@@ -72,16 +79,28 @@ class LocalExecutor(Executor):
         self.workers = max(1, int(workers or os.cpu_count() or 1))
         self._pool = None
 
-    def map(self, fn, items):
+    def map(self, fn, items, progress=None):
+        from concurrent.futures import as_completed
         items = list(items)
         if len(items) <= 1 or self.workers == 1:
-            return [fn(x) for x in items]
+            return SerialExecutor().map(fn, items, progress)
         if self._pool is None:
             import multiprocessing as mp
             self._pool = ProcessPoolExecutor(max_workers=min(self.workers, len(items)),
                                              mp_context=mp.get_context("spawn"),
                                              initializer=_worker_init)
-        return list(self._pool.map(fn, items))
+        futs = {self._pool.submit(fn, x): i for i, x in enumerate(items)}
+        out = [None] * len(items)
+        try:
+            for n, f in enumerate(as_completed(futs), 1):
+                out[futs[f]] = f.result()
+                if progress:
+                    progress(n, len(items))
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
+        return out
 
     def shutdown(self):
         if self._pool is not None:
@@ -132,13 +151,24 @@ class RayExecutor(Executor):
                          configure_logging=False)
             self._started_here = True
 
-    def map(self, fn, items):
+    def map(self, fn, items, progress=None):
         ray = self._ray
         self._ensure()
         rf = self._remote.get(fn)
         if rf is None:
             rf = self._remote[fn] = ray.remote(num_cpus=1)(fn)
-        return ray.get([rf.remote(x) for x in items])
+        refs = [rf.remote(x) for x in items]
+        pending = list(refs)
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                if progress:
+                    progress(len(refs) - len(pending), len(refs))
+        except BaseException:
+            for r in pending:
+                ray.cancel(r, force=True)
+            raise
+        return ray.get(refs)
 
     def shutdown(self):
         if self._started_here and self._ray.is_initialized():

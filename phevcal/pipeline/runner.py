@@ -278,7 +278,10 @@ class Runner:
         ex = self.executor or SerialExecutor()
         if self.progress:
             self.progress(-1, len(items), step.name, f"fanning out {len(items)} tasks on {ex.describe()}")
-        task_results = ex.map(run_stage_task, payloads)
+        def tick(done, total):
+            if self.progress:
+                self.progress(-1, total, step.name, f"{done}/{total} tasks done")
+        task_results = ex.map(run_stage_task, payloads, progress=tick)
         for it, t in zip(items, task_results):       # the driver records what the workers measured
             label = ",".join(f"{k}={v}" for k, v in it.items())
             for stage_name, key, value, stp in t["recorded_metrics"]:

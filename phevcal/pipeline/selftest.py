@@ -67,3 +67,13 @@ def fit_seeded(params: dict, inputs: dict) -> dict:
     return {"result": {"seed": seed, "coef": [float(c) for c in coef], "test_mae": mae,
                        "where": task_info(), "driver_pid": int(os.environ.get("PHEVCAL_DRIVER_PID", "0"))},
             "metrics": {"test_mae": mae}}
+
+
+def sleep(params: dict, inputs: dict) -> dict:
+    """Touch ``$PHEVCAL_HOME/selftest/sleeping`` then sleep ``seconds`` (for the Ctrl-C test)."""
+    import time
+    root = artifacts_root() / "selftest"
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "sleeping").write_text(str(os.getpid()))
+    time.sleep(float(params.get("seconds", 30)))
+    return {"result": {"slept_s": float(params.get("seconds", 30))}}

@@ -144,3 +144,47 @@ def test_demo_without_sample_logs_says_so(env):
     (env / "pipelines" / "demo.toml").write_text("")
     r = invoke("demo")
     assert r.exit_code == 2 and "no sample logs in raw_data/" in r.stderr
+
+
+def test_ctrl_c_in_a_real_process_marks_the_run_interrupted(env):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from phevcal.tracking import Store
+    p = env / "slow.toml"
+    p.write_text(textwrap.dedent("""
+        [pipeline]
+        name = "slow"
+        [[stage]]
+        name = "first"
+        uses = "python"
+        [stage.params]
+        function = "phevcal.pipeline.selftest:write_value"
+        tag = "first"
+        [[stage]]
+        name = "slow"
+        uses = "python"
+        needs = ["first"]
+        [stage.params]
+        function = "phevcal.pipeline.selftest:sleep"
+        seconds = 60
+    """))
+    proc = subprocess.Popen([sys.executable, "-m", "phevcal.cli.main", "run", str(p)], cwd=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    marker = env / "art" / "selftest" / "sleeping"
+    t0 = time.monotonic()
+    while not marker.exists() and time.monotonic() - t0 < 60 and proc.poll() is None:
+        time.sleep(0.1)
+    assert marker.exists(), proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    assert "marked 'interrupted'" in err
+    st = Store()
+    pipe = st.list_runs(stage="pipeline")[0]
+    assert pipe["status"] == "interrupted"
+    assert pipe["params"]["steps"]["first"]["status"] == "finished"
+    assert pipe["params"]["steps"]["slow"]["status"] == "interrupted"
+    assert st.list_runs(status="running") == []                   # nothing left half-open
