@@ -133,6 +133,10 @@ def resolve(veh, wheel_speed_radps, wheel_torque_nm, eng_power_kw_req, mode, *, 
     }
     if with_fuel:
         out["fuel_rate_gps"] = np.where(is_ev, 0.0, em.fuel_rate_gps(s_e, t_e + eng_torque_loss_nm))
+    shape = np.broadcast_shapes(*(np.shape(v) for v in out.values() if not isinstance(v, dict)))
+    for k, v in out.items():  # every output of the common shape (read-only views)
+        if not isinstance(v, dict) and np.shape(v) != shape:
+            out[k] = np.broadcast_to(v, shape)
     return out
 
 
