@@ -117,6 +117,14 @@ def _check_text(path: Path) -> str:
     return first
 
 
+def _not_number(x: str) -> bool:
+    try:
+        float(x)
+        return False
+    except ValueError:
+        return x.strip().lower() not in ("", "nan", "na", "null")
+
+
 def _locate_bad_row(path: Path, delim: str, ncols: int) -> str | None:
     """Row (1-based data row) of the first line whose field count differs from the header's."""
     with open(path, newline="", encoding="utf-8", errors="replace") as fh:
@@ -146,6 +154,18 @@ def _read_text(path: Path, fmt: str) -> RawLog:
                                fix="rename one of the columns or drop it")
         names.append(n)
         units[n] = u
+    skip = 1
+    if fmt == "csv":
+        # a second header row of units ("s,km/h,rpm"), as many dyno PCs write it
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            fh.readline()
+            second = next(csv.reader([fh.readline()], delimiter=delim), [])
+        if len(second) == len(names) and all(_not_number(x) for x in second) and any(x.strip() for x in second):
+            for n, u in zip(names, second):
+                u = u.strip().strip("[]()")
+                if units[n] is None and u:
+                    units[n] = u
+            skip = 2
     if fmt == "d3":
         missing = [n for n in names if units[n] is None]
         if missing:
@@ -154,7 +174,7 @@ def _read_text(path: Path, fmt: str) -> RawLog:
     try:
         tbl = pacsv.read_csv(
             path,
-            read_options=pacsv.ReadOptions(skip_rows=1, column_names=names, block_size=1 << 24),
+            read_options=pacsv.ReadOptions(skip_rows=skip, column_names=names, block_size=1 << 24),
             parse_options=pacsv.ParseOptions(delimiter=delim),
             convert_options=pacsv.ConvertOptions(column_types={n: pa.float64() for n in names},
                                                  strings_can_be_null=True,

@@ -293,3 +293,15 @@ def test_source_metadata_keeps_cycle_and_split_only(home, tmp_path):
     assert rec["declared"] == {"cycle": "udds", "split": "validate"}
     assert rec["source"]["metadata_keys"] == ["phevcal_synth"]
     assert "SecretEnrichment" not in (res.path / "manifest.json").read_text()
+
+
+def test_csv_with_a_units_row(tmp_path):
+    p = tmp_path / "dyno.csv"
+    p.write_text("time,speed,coolant\ns,km/h,[degF]\n0,36,212\n1,72,32\n")
+    raw = read_log(p)
+    assert raw.units == {"time": "s", "speed": "km/h", "coolant": "degF"} and raw.n_rows == 2
+    mp = tmp_path / "m.toml"
+    mp.write_text('[channels]\nspeed = "veh_speed_mps"\ncoolant = "coolant_temp_c"\n')
+    m = apply_mapping(raw, layered(load_mapping(mp), "csv"), fuel_density_gpl=745.0)
+    assert m.columns["veh_speed_mps"].tolist() == pytest.approx([10.0, 20.0])
+    assert m.columns["coolant_temp_c"].tolist() == pytest.approx([100.0, 0.0])
