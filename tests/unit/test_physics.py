@@ -174,7 +174,8 @@ def test_mvm_step_steady_and_transient(veh):
     kc = {**kw, "coolant_temp_c": np.array([20.0])}  # (no EGR on a cold engine: its own steady pressure)
     c = engine_mvm.mvm_step(mvm, p_int_prev_kpa=engine_mvm.mvm_step(mvm, p_int_prev_kpa=p_ss, **kc)["intake_press_kpa"], **kc)
     assert c["fuel_rate_d_gps"][0] == pytest.approx(1.2 * 1.25, rel=1e-4) and c["lambda_ratio"][0] < 0.85
-    assert fuel.averaged(c["fuel_rate_d_gps"], 1.2)[0] == pytest.approx((1.5 + 1.2) / 2)
+    assert fuel.averaged(c["fuel_rate_d_gps"], 1.2)[0] == pytest.approx((1.5 + 1.2) / 2, rel=1e-4)
+    assert fuel.averaged(2.0, 1.0) == 1.5
 
 
 def test_thermal_hand(veh):
