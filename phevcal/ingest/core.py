@@ -121,6 +121,20 @@ def _existing_with_hash(name: str, h: str) -> Path | None:
 
 
 @contextlib.contextmanager
+def _name_lock(name: str):
+    """An exclusive lock on ``datasets/<name>/`` (fcntl.flock on a hidden ``.lock`` file)."""
+    import fcntl
+
+    lock = refs.kind_root("datasets") / name / ".lock"
+    with open(lock, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
 def _staging(name: str):
     """A temporary directory beside the dataset versions; removed with any parent it created,
     on failure, so the datasets directory is left exactly as it was."""
@@ -134,7 +148,10 @@ def _staging(name: str):
         ok = True
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-        if not ok or not any((root / name).iterdir()):
+        if created and (not ok or not refs.versions("datasets", name)):
+            if (root / name) in created:
+                with contextlib.suppress(OSError):
+                    (root / name / ".lock").unlink()
             for p in reversed(created):
                 with contextlib.suppress(OSError):
                     p.rmdir()
@@ -298,13 +315,15 @@ def ingest(paths, name: str, *, fmt: str | None = None, mapping: str | Path | No
             raise IngestError(f"no file passed validation ({len(rejected)} rejected): {rejected[0]['line']}",
                               report=rejected)
         h = dataset_hash(accepted)
-        existing = _existing_with_hash(name, h) if rejected else None
-        if existing is not None:
-            ds = Dataset(existing)
-            metrics.update(reused=1.0, n_tests=float(len(ds.tests)), n_rejected=float(len(rejected)),
-                           seconds=time.perf_counter() - t_start)
-            return IngestResult(ds.manifest, existing, True, rejected, sources, metrics)
-        for attempt in range(20):
+        # Publish under a lock, so that two ingests of the same inputs at once make one version, and
+        # two of different inputs make two (never one overwriting the other).
+        with _name_lock(name):
+            existing = _existing_with_hash(name, h)
+            if existing is not None:
+                ds = Dataset(existing)
+                metrics.update(reused=1.0, n_tests=float(len(ds.tests)), n_rejected=float(len(rejected)),
+                               seconds=time.perf_counter() - t_start)
+                return IngestResult(ds.manifest, existing, True, rejected, sources, metrics)
             target = refs.next_version_dir("datasets", name)
             version = int(target.name[1:])
             manifest = {
@@ -317,19 +336,7 @@ def ingest(paths, name: str, *, fmt: str | None = None, mapping: str | Path | No
                 "tests": records, "rejected": rejected,
             }
             (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, allow_nan=False))
-            try:
-                os.mkdir(target)  # claim the version name; a parallel ingest gets the next one
-            except FileExistsError:
-                continue
-            try:
-                os.replace(tmp, target)  # tmp -> the (empty) claimed dir: atomic on one file system
-            except BaseException:
-                with contextlib.suppress(OSError):
-                    target.rmdir()
-                raise
-            break
-        else:  # pragma: no cover
-            raise PhevcalError("could not claim a new version directory", file=refs.kind_root("datasets") / name)
+            os.rename(tmp, target)  # atomic on one file system; target does not exist (we hold the lock)
     metrics.update(reused=0.0, n_tests=float(len(records)), n_rejected=float(len(rejected)),
                    rows_in=float(rows_total), seconds=time.perf_counter() - t_start)
     return IngestResult(manifest, target, False, rejected, sources, metrics)

@@ -222,3 +222,20 @@ def test_directory_input(home, tmp_path):
     assert sorted(t["id"] for t in m["tests"]) == sorted(f.stem for f in D3)
     r = invoke("ingest", tmp_path / "empty_dir_does_not_exist", "--name", "x")
     assert r.exit_code == 2 and "no such file" in r.stderr
+
+
+def test_two_processes_identical_inputs_make_one_version(home):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PHEVCAL_HOME=str(home))
+    cmd = [sys.executable, "-m", "phevcal.cli.main", "ingest", str(D3[0]), "--name", "camry", "--json"]
+    procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [o[1] for o in outs]
+    ms = [json.loads(o[0]) for o in outs]
+    assert [m["version"] for m in ms] == [1, 1] and ms[0]["hash"] == ms[1]["hash"]
+    assert sorted(m["reused"] for m in ms) == [False, True]
+    assert [p.name for p in (home / "datasets" / "camry").iterdir() if not p.name.startswith(".")] == ["v1"]
