@@ -18,6 +18,9 @@ FIX = DATA / "ingest"
 BAD = FIX / "bad"
 D3 = sorted(MEASURED.glob("d3_2018_camry_*.txt"))
 runner = CliRunner()
+# the ingest command alone in a subprocess (the full app imports every room: slow to start)
+INGEST_ONLY = ("import sys, typer; from phevcal.cli.ingest_cmd import command; app = typer.Typer(); "
+               "app.command('ingest')(command); app.command('noop')(lambda: None); app(sys.argv[1:])")
 
 
 @pytest.fixture
@@ -203,7 +206,7 @@ def test_two_ingest_processes_same_name(home, tmp_path):
     import sys
 
     env = dict(os.environ, PHEVCAL_HOME=str(home))
-    cmds = [[sys.executable, "-m", "phevcal.cli.main", "ingest", str(f), "--name", "camry", "--json"] for f in D3[:2]]
+    cmds = [[sys.executable, "-c", INGEST_ONLY, "ingest", str(f), "--name", "camry", "--json"] for f in D3[:2]]
     procs = [subprocess.Popen(c, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
     outs = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [o[1] for o in outs]
@@ -230,7 +233,7 @@ def test_two_processes_identical_inputs_make_one_version(home):
     import sys
 
     env = dict(os.environ, PHEVCAL_HOME=str(home))
-    cmd = [sys.executable, "-m", "phevcal.cli.main", "ingest", str(D3[0]), "--name", "camry", "--json"]
+    cmd = [sys.executable, "-c", INGEST_ONLY, "ingest", str(D3[0]), "--name", "camry", "--json"]
     procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for _ in range(2)]
     outs = [p.communicate(timeout=120) for p in procs]
