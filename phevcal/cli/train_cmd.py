@@ -60,6 +60,8 @@ def command(
     train_freq: int = typer.Option(1, "--train-freq", min=1, help="Decisions between TD3 update rounds."),
     buffer_size: int = typer.Option(1_000_000, "--buffer-size", min=1000, help="Replay buffer (Table 3: 1e6)."),
     checkpoint_every: int = typer.Option(10, "--checkpoint-every", min=1, help="Episodes between checkpoints."),
+    n_envs: int = typer.Option(1, "--n-envs", min=1, help="Episodes run in lockstep on one batched plant (1: the "
+                                                          "paper's one-env loop)."),
     name: str = typer.Option(None, "--name", help="Agent name (default <strategy>-<cycle>-tau<tau>-s<seed>)."),
     as_json: bool = JSON_OPT,
 ):
@@ -85,7 +87,8 @@ def command(
         for s in seed_list:
             cfg = TrainConfig(strategy=strategy, cycle=cycle, episodes=episodes, tau=t, seed=s, decision_s=decision_s,
                               soc_target_frac=soc_target, soc0_spread_frac=soc0_spread, gradient_steps=gradient_steps,
-                              train_freq=train_freq, buffer_size=buffer_size, checkpoint_every=checkpoint_every)
+                              train_freq=train_freq, buffer_size=buffer_size, checkpoint_every=checkpoint_every,
+                              n_envs=n_envs)
             nm = name or f"{strategy}-{cyc.name}-tau{t:g}-s{s}"
             if name and (len(taus) > 1 or len(seed_list) > 1):
                 nm = f"{name}-tau{t:g}-s{s}"

@@ -53,6 +53,7 @@ class TrainConfig:
     gradient_steps: int = 1
     learning_starts_episodes: float = 1.0
     checkpoint_every: int = 10
+    n_envs: int = 1          # >1: B episodes in lockstep on one batched plant (phevcal.env.batched)
     net_arch: list = field(default_factory=lambda: list(NET_ARCH))
 
     def key(self) -> str:
@@ -78,6 +79,21 @@ def make_env(strategy, plant_handle, cycle_name, *, tau, decision_s=1.0, dt_s=1.
     return cls(plant, plant_handle.veh, v, a, **kw)
 
 
+def make_vec_env(cfg, plant_handle):
+    from phevcal.cycles import load_cycle
+    from phevcal.env.batched import BatchedPlantVecEnv
+    from phevcal.evaluate.rollout import cycle_steps
+    v, a = cycle_steps(load_cycle(cfg.cycle), cfg.dt_s)
+    kw = {}
+    if plant_handle.demand_fn is not None:
+        kw["demand_kw"] = plant_handle.demand_fn(v, a)
+    return BatchedPlantVecEnv(cfg.strategy, plant_handle.make(cfg.dt_s, batch=cfg.n_envs), plant_handle.veh, v, a,
+                              n_envs=cfg.n_envs, soc_target_frac=cfg.soc_target_frac, tau=cfg.tau,
+                              decision_s=cfg.decision_s, soc0_spread_frac=cfg.soc0_spread_frac,
+                              candidates=plant_handle.candidates, soc_dot=plant_handle.soc_dot,
+                              power_feasible=plant_handle.power_feasible, seed=cfg.seed, **kw)
+
+
 def _td3(env, cfg: TrainConfig):
     import torch
     from stable_baselines3 import TD3
@@ -86,6 +102,9 @@ def _td3(env, cfg: TrainConfig):
     span = float(env.action_space.high[0] - env.action_space.low[0])
     # SB3 works in the normalised action space [-1, 1]: a std of frac*span in env units is 2*frac there.
     noise = NormalActionNoise(np.zeros(1), np.full(1, cfg.action_noise_frac * 2.0))
+    if cfg.n_envs > 1:
+        from stable_baselines3.common.noise import VectorizedActionNoise
+        noise = VectorizedActionNoise(noise, cfg.n_envs)
     steps_per_ep = int(np.ceil(env.n / env.hold))
     return TD3("MlpPolicy", env, learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size,
                learning_starts=int(cfg.learning_starts_episodes * steps_per_ep), batch_size=cfg.batch_size,
@@ -122,8 +141,11 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, max_epis
 
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
-    env = make_env(cfg.strategy, plant_handle, cfg.cycle, tau=cfg.tau, decision_s=cfg.decision_s, dt_s=cfg.dt_s,
-                   soc_target_frac=cfg.soc_target_frac, soc0_spread_frac=cfg.soc0_spread_frac)
+    if cfg.n_envs > 1:
+        env = make_vec_env(cfg, plant_handle)
+    else:
+        env = make_env(cfg.strategy, plant_handle, cfg.cycle, tau=cfg.tau, decision_s=cfg.decision_s, dt_s=cfg.dt_s,
+                       soc_target_frac=cfg.soc_target_frac, soc0_spread_frac=cfg.soc0_spread_frac)
     state_f = work / "state.json"
     curve: list[dict] = []
     resumed_from = 0
@@ -164,6 +186,8 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, max_epis
                         checkpoint()
             return True
 
+    if cfg.n_envs > 1:   # lockstep: whole rounds of n_envs episodes
+        todo = int(np.ceil(todo / cfg.n_envs)) * cfg.n_envs
     if todo > 0:
         model.learn(total_timesteps=todo * steps_per_ep, callback=CB(), reset_num_timesteps=resumed_from == 0)
         checkpoint()

@@ -41,8 +41,8 @@ class PlantHandle:
                                soc_nominal_frac=soc_nominal_frac, candidates=self.candidates, soc_dot=self.soc_dot,
                                power_feasible=self.power_feasible, dt_s=dt_s)
 
-    def make(self, dt_s: float = 1.0):
-        return self.factory(dt_s)
+    def make(self, dt_s: float = 1.0, batch: int | None = None):
+        return self.factory(dt_s) if batch is None else self.factory(dt_s, batch=batch)
 
     def identity(self) -> dict:
         return {"ref": self.ref, "kind": self.kind, "sha256": self.sha256, **self.meta}
@@ -65,12 +65,12 @@ def load_plant(ref: str) -> PlantHandle:
         if kind == "physics":
             from phevcal.physics.plant import PhysicsPlant
 
-            def factory(dt_s=1.0):
-                return PhysicsPlant(veh, dt_s=dt_s)
+            def factory(dt_s=1.0, batch=None):
+                return PhysicsPlant(veh, dt_s=dt_s) if batch is None else PhysicsPlant(veh, dt_s=dt_s, batch=batch)
         else:
             from phevcal.evaluate.rollout import QuasiStaticPlant
 
-            def factory(dt_s=1.0):
+            def factory(dt_s=1.0, batch=None):
                 return QuasiStaticPlant(veh, dt_s)
         return PlantHandle(ref, kind, veh, factory, sha, {"vehicle": vname or "paper_phev"})
     try:
@@ -86,7 +86,7 @@ def load_plant(ref: str) -> PlantHandle:
     man = info["manifest"]
     sha = man.get("content_hash") or sha256_json(man.get("files"))
 
-    def factory(dt_s=1.0):
-        return load_hybrid(info["path"], dt_s=dt_s)
+    def factory(dt_s=1.0, batch=None):
+        return load_hybrid(info["path"], dt_s=dt_s, batch=batch)
     return PlantHandle(ref, "artifact", veh, factory, sha,
                        {"name": man.get("name"), "version": man.get("version"), "path": info["path"]})
