@@ -270,3 +270,56 @@ def run_residual_windows(sess, W: np.ndarray) -> np.ndarray:
 def residual_max_error(model, est, W) -> float:
     """max |onnxruntime - estimator.predict| over windows W."""
     return float(np.max(np.abs(run_residual_windows(session(model), W) - est.predict(W))))
+
+
+# ------------------------------------------------------------------------------------------ policies
+
+
+def policy_to_onnx(policy, manifest: dict):
+    """ONNX of an agent's deterministic policy (SB3 TD3 actor): obs (N, D) float32 -> action (N, 1) float32
+    in the action's own unit (lambda, or engine power kW), the [-1, 1] -> [low, high] scaling inside."""
+    import warnings
+
+    import onnx
+    import torch
+
+    model = policy.model
+    actor = model.policy.actor
+    lo = torch.as_tensor(np.asarray(model.action_space.low, np.float32))
+    hi = torch.as_tensor(np.asarray(model.action_space.high, np.float32))
+    dim = int(manifest["observation_dim"])
+
+    class Act(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.actor = actor
+            self.register_buffer("lo", lo)
+            self.register_buffer("hi", hi)
+
+        def forward(self, obs):
+            a = self.actor(obs)  # tanh-squashed, in [-1, 1]
+            a = torch.clamp(a, -1.0, 1.0)
+            return self.lo + 0.5 * (a + 1.0) * (self.hi - self.lo)
+
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(Act().eval(), (torch.zeros(1, dim, dtype=torch.float32),), buf, input_names=["obs"],
+                          output_names=["action"], opset_version=OPSET, dynamo=False,
+                          dynamic_axes={"obs": {0: "N"}, "action": {0: "N"}})
+    m = onnx.load_from_string(buf.getvalue())
+    onnx.checker.check_model(m)
+    import phevcal
+
+    return _meta(m, {"phevcal_kind": "policy", "strategy": manifest["strategy"],
+                     "action": "lambda (-)" if manifest["strategy"] == "rl-ecms" else "engine power (kW)",
+                     "observation": "see phevcal.env.envs (RL-ECMS: Eq. 24, normalised)",
+                     "manifest": json.dumps(manifest, default=str),
+                     "phevcal_version": getattr(phevcal, "__version__", "0")})
+
+
+def policy_max_error(model, policy, obs: np.ndarray) -> float:
+    sess = session(model)
+    got = sess.run(None, {"obs": np.asarray(obs, np.float32)})[0].reshape(-1)
+    ref = np.array([float(np.asarray(policy(o), float).reshape(-1)[0]) for o in np.asarray(obs, np.float32)])
+    return float(np.max(np.abs(got - ref)))
