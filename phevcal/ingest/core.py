@@ -219,7 +219,7 @@ def ingest(paths, name: str, *, fmt: str | None = None, mapping: str | Path | No
                            fix="pass --fuel-density-gpl")
     else:
         density, dens_src = U.GASOLINE_DENSITY_GPL, FUEL_DENSITY_SOURCE
-    params = {"rate_hz": float(rate_hz), "for": list(for_stages), "required": required, "skip_bad": bool(skip_bad),
+    params = {"rate_hz": float(rate_hz), "for": sorted(set(for_stages or ())), "required": sorted(required), "skip_bad": bool(skip_bad),
               "max_gap_s": float(max_gap_s), "spike_max_samples": int(spike_max_samples),
               "fuel_density_gpl": density, "format": fmt,
               "mapping": None if user_map is None else user_map.describe()}

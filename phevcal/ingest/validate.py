@@ -112,7 +112,7 @@ def validate(cols: dict[str, np.ndarray], required: list[str], *, max_gap_s: flo
     med = float(np.median(dt))
     big = dt > max(1.5 * med, 1e-12)
     if big.any():
-        too_long = dt > max_gap_s
+        too_long = big & (dt > max_gap_s)  # a slow but regular logger is not a gap
         if too_long.any():
             r = runs(too_long)
             issues.append(Issue("error", "gap", f"time gap of {dt[too_long].max():g} s (> {max_gap_s:g} s)",

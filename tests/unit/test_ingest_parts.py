@@ -305,3 +305,8 @@ def test_csv_with_a_units_row(tmp_path):
     m = apply_mapping(raw, layered(load_mapping(mp), "csv"), fuel_density_gpl=745.0)
     assert m.columns["veh_speed_mps"].tolist() == pytest.approx([10.0, 20.0])
     assert m.columns["coolant_temp_c"].tolist() == pytest.approx([100.0, 0.0])
+
+
+def test_slow_regular_logger_is_not_a_gap():
+    _, issues = validate(_cols(n=50, dt=10.0), ["time_s", "veh_speed_mps"], max_gap_s=5.0)
+    assert issues == []
