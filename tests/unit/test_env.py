@@ -73,3 +73,38 @@ def test_noise_wrapper_is_seeded_and_scaled():
     env2 = ObservationNoise(_make(RLECMSEnv), 20.0, seed=1)
     o2, _ = env2.reset(seed=0)
     assert np.array_equal(o, o2)
+
+
+@pytest.mark.parametrize("strategy,cls,acts", [("rl-ecms", RLECMSEnv, [0.8, 1.2, 1.6]),
+                                                ("rl", ConventionalRLEnv, [0.0, 20.0, 45.0])])
+def test_batched_vec_env_matches_scalar_env(strategy, cls, acts):
+    from phevcal.env.batched import BatchedPlantVecEnv
+    veh = analytic.vehicle()
+    v, a = cycle_steps(load_cycle("nedc"))
+    v, a = v[:120], a[:120]
+    kw = dict(demand_kw=analytic.demand_kw(v, a), candidates=analytic.evaluate_candidates,
+              p_bat_grid_kw=np.linspace(-60, 60, 41), soc_dot=analytic.soc_dot_per_s,
+              power_feasible=analytic.power_feasible, decision_s=3.0, soc_target_frac=0.5)
+    vec = BatchedPlantVecEnv(strategy, QuasiStaticPlant(veh, 1.0, candidates=analytic.evaluate_candidates), veh, v, a,
+                             n_envs=3, **kw)
+    ob = vec.reset()
+    rs = []
+    for _ in range(40):
+        vec.step_async(np.array(acts, np.float32)[:, None])
+        ob2, r, d, infos = vec.step_wait()
+        rs.append(r)
+        if d.all():
+            break
+    assert d.all() and "episode_return" in infos[0]
+    for i, act in enumerate(acts):
+        env = cls(QuasiStaticPlant(veh, 1.0, candidates=analytic.evaluate_candidates), veh, v, a, **kw)
+        o, _ = env.reset()
+        assert np.allclose(o, ob[i], atol=1e-6)
+        ret = 0.0
+        for j in range(40):
+            o, r, term, _, _ = env.step(np.array([act], np.float32))
+            assert np.isclose(r, rs[j][i], rtol=1e-5, atol=1e-5)
+            ret += r
+            if term:
+                break
+        assert np.isclose(ret, infos[i]["episode_return"], rtol=1e-5)
