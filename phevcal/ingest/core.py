@@ -211,6 +211,9 @@ def ingest(paths, name: str, *, fmt: str | None = None, mapping: str | Path | No
     maps = {id(x["mapping"]): x["mapping"] for x in plan}
     dens_from_map = {m.fuel_density_gpl for m in maps.values() if m.fuel_density_gpl is not None}
     if fuel_density_gpl is not None:
+        if not (500.0 <= float(fuel_density_gpl) <= 1000.0):
+            raise PhevcalError(f"--fuel-density-gpl {fuel_density_gpl:g} is not a liquid fuel density in g/L",
+                               channel="--fuel-density-gpl", fix="gasoline is about 745 g/L, diesel about 835 g/L")
         density, dens_src = float(fuel_density_gpl), "--fuel-density-gpl"
     elif len(dens_from_map) == 1:
         density, dens_src = dens_from_map.pop(), "mapping file"

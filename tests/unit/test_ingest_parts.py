@@ -310,3 +310,12 @@ def test_csv_with_a_units_row(tmp_path):
 def test_slow_regular_logger_is_not_a_gap():
     _, issues = validate(_cols(n=50, dt=10.0), ["time_s", "veh_speed_mps"], max_gap_s=5.0)
     assert issues == []
+
+
+def test_fuel_density_changes_grams_not_litres(home):
+    a = ingest([UDDS_D3], "a").manifest["tests"][0]
+    b = ingest([UDDS_D3], "b", fuel_density_gpl=835.0).manifest["tests"][0]
+    assert b["fuel_g"] == pytest.approx(a["fuel_g"] * 835.0 / 745.0)
+    assert b["fuel_l"] == pytest.approx(a["fuel_l"])  # the log measured volume: litres do not depend on it
+    with pytest.raises(PhevcalError, match="not a liquid fuel density"):
+        ingest([UDDS_D3], "c", fuel_density_gpl=0.745)
