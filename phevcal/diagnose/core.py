@@ -44,7 +44,7 @@ def _with_residual(td: TargetData, extra: list[DeclaredEffect]) -> TargetData:
             g["residual"] = g["residual"].to_numpy(dtype=float) + add
         frames[t] = g
     return TargetData(td.target, frames, td.dt_s, td.exclude, td.error_unit, list(td.fit_tests),
-                      list(td.heldout_tests), td.model_outputs)
+                      list(td.heldout_tests), td.model_outputs, td.no_rate)
 
 
 def _subtract(td: TargetData, specs: list[dict], coefs: np.ndarray) -> TargetData:

@@ -103,7 +103,7 @@ class Library:
 
 
 def build_library(frames: dict[str, pd.DataFrame], signals: list[str], cfg: LibraryConfig = LibraryConfig(),
-                  mask_col: str | None = None) -> Library:
+                  mask_col: str | None = None, no_rate=()) -> Library:
     """All single-signal candidates for ``signals`` (knots from the masked rows of all tests)."""
     lib = Library(signals=list(signals))
 
@@ -139,6 +139,8 @@ def build_library(frames: dict[str, pd.DataFrame], signals: list[str], cfg: Libr
             continue
         knots = _knots(vals, cfg)
         for form in cfg.forms:
+            if form == "rate" and s in no_rate:
+                continue
             if form in ("linear", "rate", "integral"):
                 add(s, form)
             elif form == "lag":

@@ -9,7 +9,8 @@ exactly where the plant adds it (docs/CONTRACTS.md, effects):
   m^q (``EngineMap.fuel_rate_gps``). ``fuel_rate_gps`` effects add to it while the engine runs.
   The effect-state signal ``fuel_rate_gps`` is the model's value before effects (as in the plant).
 * **electrical** — model battery power from the logged machine operating points
-  (``MachineMap.elec_power_kw`` of MG1 and MG2) plus the vehicle's declared auxiliary load;
+  (``MachineMap.elec_power_kw`` of MG1 and MG2) plus the vehicle's declared auxiliary load and
+  the engine's start energy on the step it starts (as the plant draws it);
   measured = bat_voltage_v × bat_current_a / 1000. ``elec_load_kw`` effects add to it.
 * **coolant** — the heat flow the thermal model misses needs the physics' coolant balance stepped
   from the measured temperature; the physics room's thermal model is used when it exposes it
@@ -34,6 +35,7 @@ from phevcal.units import RADPS_PER_RPM
 ENG_ON_RPM = 300.0        # engine counted as running above this speed (idle is ~800-1000 rpm)
 FUEL_ON_GPS = 0.05        # without an engine-speed channel: running while fuel flows above this
 HELDOUT_CYCLES = ("wltc", "wltc3b", "wltc_class3b")
+SMOOTH_S = 9.0            # centred moving average of the measured coolant temperature before differencing
 
 
 def _to_step(frame: pd.DataFrame, dt_s: float) -> pd.DataFrame:
@@ -154,15 +156,22 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
             p = (vehicle.mot_map.elec_power_kw(logged["mot_speed_rpm"].to_numpy(), logged["mot_torque_nm"].to_numpy())
                  + vehicle.gen_map.elec_power_kw(logged["gen_speed_rpm"].to_numpy(), logged["gen_torque_nm"].to_numpy())
                  + _aux_kw(vehicle))
+            # the plant draws the engine's start energy from the battery on the step it starts
+            e_start = float(getattr(getattr(vehicle, "engine", None), "start_energy_kj", 0.0) or 0.0)
+            p = p + np.where(sig["t_since_engine_start_s"].to_numpy() == 0.0, e_start / dt_s, 0.0)
             b["electrical"] = (np.asarray(p, float), "machine maps + declared auxiliary load")
         base[tid] = b
     for t in targets:
         have = all(t in b for b in base.values())
         info["targets"][t] = {"available": have, "model": next(iter(base.values())).get(t, (None, None))[1] if have else None}
+    cool_ok = ("coolant" in targets and all({"coolant_temp_c", "eng_speed_rpm", "eng_torque_nm"} <= set(lg.columns)
+                                            for lg, _ in prepared.values()) and fuel_model is None)
     if "coolant" in targets:
-        info["targets"]["coolant"] = {"available": False,
-                                      "why": "needs the physics' coolant balance stepped from the measured "
-                                             "temperature (phevcal.physics.thermal), not available in this build"}
+        info["targets"]["coolant"] = ({"available": True, "model": "coolant balance Eq. 10 (physics.thermal), heat "
+                                       "residual from the measured temperature (smoothed over "
+                                       f"{SMOOTH_S:.0f} s), error of the free-running replay"} if cool_ok else
+                                      {"available": False, "why": "needs coolant_temp_c, eng_speed_rpm and eng_torque_nm "
+                                                                  "and the vehicle's thermal model"})
     if not any(v["available"] for v in info["targets"].values()):
         raise PhevcalError("the dataset's logs support none of the diagnosis targets",
                            fix="fuel needs fuel_rate_gps with eng_speed_rpm and eng_torque_nm; electrical needs "
@@ -172,6 +181,8 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
 
     def evaluate(effects) -> dict:
         out = {}
+        if info["targets"].get("coolant", {}).get("available"):
+            out["coolant"] = _coolant(vehicle, prepared, effects, dt_s, fit, heldout)
         for target in ("fuel", "electrical"):
             if not info["targets"].get(target, {}).get("available"):
                 continue
@@ -202,3 +213,58 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
         return out
 
     return evaluate, info
+
+
+def _smooth(x: np.ndarray, w: int) -> np.ndarray:
+    if w <= 1 or len(x) < w:
+        return x.copy()
+    pad = w // 2
+    xp = np.r_[np.full(pad, x[0]), x, np.full(pad, x[-1])]
+    return np.convolve(xp, np.ones(w) / w, "valid")
+
+
+def _coolant(vehicle, prepared, effects, dt_s, fit, heldout) -> TargetData:
+    """Heat-flow residual of the coolant balance, and the free-running temperature error."""
+    from phevcal.physics import thermal as th_mod
+    from phevcal.residual.replay import replay
+
+    th = vehicle.engine.thermal
+    lhv = vehicle.engine.mvm.lhv_kj_per_g
+    cap = float(th_mod.heat_capacity_kj_per_k(th))
+    frames = {}
+    for tid, (logged, sig) in prepared.items():
+        meas = logged["coolant_temp_c"].to_numpy(float)
+        start = {"coolant_temp_c": float(meas[0]),
+                 "ambient_temp_c": float(sig["ambient_temp_c"].iloc[0]) if "ambient_temp_c" in sig else 25.0}
+        if "oil_temp_c" in logged:
+            start["oil_temp_c"] = float(logged["oil_temp_c"].iloc[0])
+        for e in effects:
+            if hasattr(e, "reset"):
+                e.reset()
+        sim = replay(vehicle, logged, dt_s=dt_s, start=start, effects=list(effects))
+        g = sig.copy()
+        ts = _smooth(meas, max(1, int(round(SMOOTH_S / dt_s))) | 1)
+        g["coolant_temp_c"] = ts
+        on = g["eng_on"].to_numpy() > 0
+        # the plant's waste heat comes from the fuel it burns: m^a plus the fuel effects
+        # (the replay's fuel_a_gps already holds them); the effect-state fuel is before effects
+        g["fuel_rate_gps"] = sim["fuel_a_gps"].to_numpy(float)
+        amb = g["ambient_temp_c"].to_numpy(float) if "ambient_temp_c" in g else np.full(len(g), 25.0)
+        data = {c: g[c].to_numpy(float) for c in g.columns}
+        fuel_eff = sum((e.series(data, dt_s) for e in effects if e.target == "fuel_rate_gps"), np.zeros(len(g)))
+        g["fuel_rate_gps"] = np.maximum(g["fuel_rate_gps"].to_numpy(float) - fuel_eff, 0.0)
+        data["fuel_rate_gps"] = g["fuel_rate_gps"].to_numpy(float)
+        heat_eff = sum((e.series(data, dt_s) for e in effects if e.target == "coolant_heat_kw"), np.zeros(len(g)))
+        p_kw = g["eng_power_kw"].to_numpy(float)
+        q_model = cap * np.asarray(th_mod.coolant_temp_dot_c_per_s(
+            th, fuel_gps=np.where(on, sim["fuel_a_gps"].to_numpy(float), 0.0), lhv_kj_per_g=lhv,
+            eng_power_kw=np.where(on, p_kw, 0.0), coolant_temp_c=ts, ambient_temp_c=amb, extra_kw=heat_eff), float)
+        q_meas = cap * np.r_[np.diff(ts), 0.0] / dt_s
+        g["residual"] = q_meas - q_model
+        mask = np.ones(len(g))
+        mask[-1] = 0.0
+        g["mask"] = mask
+        g["measured"], g["predicted"] = meas, sim["coolant_dynamic_c"].to_numpy(float)
+        frames[tid] = g
+    return TargetData("coolant", frames, dt_s, exclude=(), error_unit="°C", fit_tests=list(fit),
+                      heldout_tests=list(heldout), no_rate=("coolant_temp_c",))

@@ -44,6 +44,7 @@ class TargetData:
     fit_tests: list = field(default_factory=list)
     heldout_tests: list = field(default_factory=list)
     model_outputs: tuple = ()         # the physics' own value of the target among the signals
+    no_rate: tuple = ()               # signals whose rate is the target's own measurement (leak)
 
     def __post_init__(self):
         if self.target not in TARGETS:

@@ -38,7 +38,8 @@ class SearchConfig:
     min_gain: float = 0.03          # share of remaining held-out residual energy a new term must remove
     top_signals: int = 5            # driving signals the library is built over
     min_signal_share: float = 0.02  # ... each with at least this SHAP share
-    product_margin: float = 0.02    # a product must beat the best single term by this much
+    product_margin: float = 0.1     # a product must remove this share of what the best single leaves
+    product_margin_abs: float = 0.02  # ... and this share of the residual energy
     refine_top: int = 3             # leading single candidates refined before the final choice
     refine_top_products: int = 3    # ... and leading products
     xgb_trees: int = 80
@@ -223,6 +224,17 @@ def refine(spec: dict, td: TargetData, lib: Library, tests=None, rounds: int = 2
     if not paths:
         return spec, {}
     bounds = {p: _bounds_for(spec, p, lib) for p in paths}
+    # knots and thresholds stay inside the data (beyond it a hinge is only a line)
+    data_lim = {}
+    for p in paths:
+        if p[-1] in ("knot", "threshold"):
+            sig = _sub(spec, p)["signal"]
+            vals = np.concatenate([_data(td, t)[0][sig][_data(td, t)[1]] for t in tests])
+            lo_d, hi_d = np.quantile(vals, [0.01, 0.99]) if vals.size else (-np.inf, np.inf)
+            data_lim[p] = (float(lo_d), float(hi_d))
+            bounds[p] = (max(bounds[p][0], float(lo_d)), min(bounds[p][1], float(hi_d)))
+            if not bounds[p][1] > bounds[p][0]:
+                bounds[p] = (float(lo_d), float(hi_d))
     for _ in range(rounds):
         for p in paths:
             for _expand in range(3):
@@ -240,11 +252,12 @@ def refine(spec: dict, td: TargetData, lib: Library, tests=None, rounds: int = 2
                 # the optimum sits on an edge: widen that side by half the width and search again
                 is_log = _sub(spec, p)["form"] in ("exp_decay", "lag")
                 w = hi - lo
-                if k == 0:
-                    bounds[p] = (lo / 2 if is_log else lo - w / 2, hi)
+                lim = data_lim.get(p, (-np.inf, np.inf))
+                if k == 0 and lo > lim[0]:
+                    bounds[p] = (lo / 2 if is_log else max(lo - w / 2, lim[0]), hi)
                     continue
-                if k == n_grid - 1:
-                    bounds[p] = (lo, hi * 2 if is_log else hi + w / 2)
+                if k == n_grid - 1 and hi < lim[1]:
+                    bounds[p] = (lo, hi * 2 if is_log else min(hi + w / 2, lim[1]))
                     continue
                 break
     smooth = [p for p in paths if _sub(spec, p)["form"] in ("exp_decay", "lag", "hinge_above", "hinge_below")]
@@ -323,6 +336,17 @@ def fit_terms(specs: list[dict], td: TargetData, tests=None) -> dict:
 
 
 # ------------------------------------------------------------------------------- search
+def complexity(spec: dict) -> int:
+    """Simplest first: constant 0; a line 1; one nonlinear parameter or a rate/integral 2; products add."""
+    f = spec["form"]
+    if f == "product":
+        return 1 + sum(complexity(x) for x in spec["params"]["factors"])
+    if f == "constant":
+        return 0
+    if f == "linear":
+        return 1
+    return 2
+
 @dataclass
 class Candidate:
     spec: dict
@@ -342,7 +366,7 @@ def search(td: TargetData, cfg: SearchConfig = SearchConfig(), driver_info: dict
     if driver_info is None:
         driver_info = drivers(td, sigs, cfg)
     lead_sigs = [d["signal"] for d in driver_info["ranking"] if d["shap_share"] >= cfg.min_signal_share][:cfg.top_signals]
-    lib = build_library(frames, lead_sigs, cfg.library, mask_col="mask")
+    lib = build_library(frames, lead_sigs, cfg.library, mask_col="mask", no_rate=td.no_rate)
     mats, ys = _design(td, lib.specs, tests)
     nf = len(tests)
     need = max(1, int(np.ceil(nf / 2))) if nf >= 2 else 1
@@ -414,12 +438,16 @@ def search(td: TargetData, cfg: SearchConfig = SearchConfig(), driver_info: dict
     ranking = [{"label": spec_key(sp["signal"], sp["form"], sp["params"]), "gain": float(g), "improved_folds": int(i)}
                for sp, g, i in zip(lib.specs + prods, np.r_[gain, p_gain], np.r_[imp, p_imp])]
     ranking.sort(key=lambda d: -d["gain"])
-    ok = [c for c in singles if c.improved_folds >= need]
-    okp = [c for c in prod_cands if c.improved_folds >= need]
-    best = max(ok, key=lambda c: c.gain) if ok else None
-    best_prod = max(okp, key=lambda c: c.gain) if okp else None
-    if best_prod is not None and (best is None or best_prod.gain > best.gain + cfg.product_margin):
-        best = best_prod
+    # Occam: among the refined candidates, the simplest one whose held-out gain is within a
+    # margin of the best wins (margin: product_margin of what it leaves, at least product_margin_abs)
+    ok = [c for c in singles + prod_cands if c.improved_folds >= need]
+    best = None
+    if ok:
+        top = max(ok, key=lambda c: c.gain)
+        for c in sorted(ok, key=lambda c: (complexity(c.spec), -c.gain)):
+            if c.gain >= top.gain - max(cfg.product_margin_abs, cfg.product_margin * (1.0 - c.gain)):
+                best = c
+                break
     pool = singles + prod_cands
     return {"best": best, "ranking": ranking[:15], "drivers": driver_info, "library_size": len(lib.specs) + len(prods),
             "signals": sigs, "leading_signals": lead_sigs, "library": lib, "need_folds": need,
