@@ -71,15 +71,21 @@ def make(out_dir: Path, only: list[str] | None = None, overwrite: bool = False) 
     planted = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(planted)
 
+    from phevcal.synth.drive import Test, drive_batch
+    from phevcal.synth.plugins import load_effect
+
     out_dir.mkdir(parents=True, exist_ok=True)
+    effects = [load_effect(getattr(planted, name), kw) for name, kw in EFFECTS]
+    chosen = [row for row in TESTS if not only or row[0] in only]
+    batch = [Test(cycle, seed=seed, cold_start=cold, ambient_temp_c=amb, soc_frac=soc, effects=effects)
+             for tid, cycle, cold, amb, soc, split, seed in chosen]
+    t0 = time.perf_counter()
+    # one true unit, all tests stepped together (a batched plant)
+    results = drive_batch(batch, truth_seed=TRUTH_SEED,
+                          progress=lambda k, n: print(f"  step {k}/{n}", file=sys.stderr))
+    print(f"drove {len(batch)} tests in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     records = []
-    for tid, cycle, cold, amb, soc, split, seed in TESTS:
-        if only and tid not in only:
-            continue
-        t0 = time.perf_counter()
-        res = synth.drive(cycle, effects=[getattr(planted, n) for n, _ in EFFECTS],
-                          effect_args=[kw for _, kw in EFFECTS], seed=seed, truth_seed=TRUTH_SEED,
-                          cold_start=cold, ambient_temp_c=amb, soc_frac=soc)
+    for (tid, cycle, cold, amb, soc, split, seed), res in zip(chosen, results):
         res.meta["test_id"] = tid
         res.meta["split"] = split
         path = synth.write(res, out_dir / f"{tid}.parquet", overwrite=overwrite, float32=True)
@@ -95,10 +101,12 @@ def make(out_dir: Path, only: list[str] | None = None, overwrite: bool = False) 
         records.append(rec)
         print(f"{tid}: {rec['distance_km']:.2f} km, {rec['fuel_l_per_100km']} L/100 km, SOC {soc:.2f} -> "
               f"{rec['soc_final_frac']:.3f}, coolant {rec['coolant_start_c']:.0f} -> {rec['coolant_end_c']:.1f} degC, "
-              f"{rec['bytes'] / 1e6:.2f} MB, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+              f"{rec['engine_starts']} starts, {rec['bytes'] / 1e6:.2f} MB", file=sys.stderr)
+    truth_meta = results[0].meta["truth"] if results else {}
     manifest = {"name": "sample", "generator": "raw_data/make_sample.py (phevcal synth)",
                 "truth_seed": TRUTH_SEED, "effects": [{"name": n, **kw} for n, kw in EFFECTS],
                 "default_split": {"train": "nedc", "validate": "udds, hwfet, us06", "test": "wltc"},
+                "truth": truth_meta,
                 "tests": records}
     if not only:
         write_text_atomic(out_dir / "manifest.json", json.dumps(manifest, indent=2) + "\n", overwrite=True)

@@ -27,8 +27,12 @@ Interface (docs/CONTRACTS.md)::
 ``soc_frac`` and, optionally, ``coolant_temp_c`` (default warm), ``accel_mps2``, ``eng_on``
 (unused: the controller keeps its own commanded state) and ``dt_s`` (overrides the
 constructor's step). Values may be scalars or arrays of shape (B,): the controller is
-vectorised over a batch of vehicles; with scalars it returns floats. ``mode_req`` is ``None``:
-this strategy decides only the power split and leaves mode selection to the plant.
+vectorised over a batch of vehicles; with scalars it returns floats.
+
+``mode_req``: with the engine commanded off, EV (``0``) and a battery request that covers what
+EV needs (the plant delivers EV's actual need); with the engine on, ``None`` (scalar) / ``-1``
+(batch): the plant picks the engine mode, and the battery request is the one that puts the
+engine at the chosen power through the electric path's losses.
 Extra outputs of the last call are in ``rb.last`` (``eng_on_cmd``, ``eng_power_req_kw``,
 ``cs_mode``).
 """
@@ -79,6 +83,18 @@ def _merge(base: dict, over: dict, where: str = "") -> dict:
     return out
 
 
+def _veh_get(veh, paths, default):
+    for path in paths:
+        obj = veh
+        try:
+            for part in path.split("."):
+                obj = getattr(obj, part)
+            return float(obj)
+        except (AttributeError, TypeError, ValueError):
+            continue
+    return float(default)
+
+
 def _veh_engine_max_kw(veh) -> float:
     """Engine rating from the vehicle parameters (tolerant of the parameter-set layout)."""
     for path in ("engine.max_power_kw", "engine.power_max_kw", "engine_max_power_kw",
@@ -108,6 +124,8 @@ class RuleBasedController:
         self.veh = veh
         self.dt_s = float(dt_s)
         self.eng_max_kw = _veh_engine_max_kw(veh) if veh is not None else 120.0
+        self.aux_kw = _veh_get(veh, ("aux_load_kw", "vehicle.aux_load_kw", "spec.vehicle.aux_load_kw"), 0.4)
+        self.eta_gear = _veh_get(veh, ("driveline.gear_efficiency_frac",), 0.97)
         self.reset()
 
     @staticmethod
@@ -198,10 +216,21 @@ class RuleBasedController:
         charge = np.where(cs, charge, 0.0)  # CD: a running engine covers the demand only
         p_eng = np.clip(np.maximum(demand + charge, pp["min_engine_power_kw"]), 0.0, self.eng_max_kw)
         p_eng = np.where(new_on, p_eng, 0.0)
-        p_bat = demand - p_eng
+        # Battery power for that split: what the electric path must carry, with its losses
+        # (shaft demand before the gears, machine+inverter path efficiency, accessories).
+        eta = pp["path_efficiency_frac"]
+        shaft = np.where(demand > 0, demand / self.eta_gear, demand * self.eta_gear)
+        elec = shaft - p_eng
+        p_bat_on = np.where(elec > 0, elec / eta, elec * eta) + self.aux_kw
+        # Engine off: the request is an upper bound EV must fit under (the plant delivers what EV
+        # needs when the request covers it); generous on both sides of zero.
+        p_bat_off = np.where(shaft > 0, shaft / pp["ev_request_efficiency_frac"],
+                             shaft * pp["regen_request_frac"]) + self.aux_kw + pp["ev_request_margin_kw"]
+        p_bat = np.where(new_on, p_bat_on, p_bat_off)
+        mode_req = np.where(new_on, -1, 0)
 
         self.last = {"eng_on_cmd": new_on.copy(), "eng_power_req_kw": p_eng, "cs_mode": cs.copy()}
         if scalar:
             self.last = {k: v.item() for k, v in self.last.items()}
-            return float(p_bat), None
-        return p_bat, None
+            return float(p_bat), (0 if int(mode_req) == 0 else None)
+        return p_bat, mode_req

@@ -68,9 +68,13 @@ class RoadForce:
 
 
 class Driver:
-    """PI + feed-forward speed tracker over a forward longitudinal model of the true vehicle."""
+    """PI + feed-forward speed tracker over a forward longitudinal model of the true vehicle.
 
-    def __init__(self, veh_nominal, veh_true, rng: np.random.Generator, params: dict | None = None):
+    Vectorised: ``v_ref``/``a_ref`` may be arrays of shape (B,) (B drives at once, one noise
+    generator each); with scalars it steps one drive.
+    """
+
+    def __init__(self, veh_nominal, veh_true, rng, params: dict | None = None):
         self.p = dict(load_driver_params()) if params is None else dict(params)
         self.veh_nom = veh_nominal
         self.veh_true = veh_true
@@ -78,37 +82,46 @@ class Driver:
         self.m_true = effective_mass_kg(veh_true)
         self.road_nom = RoadForce(veh_nominal)
         self.road_true = RoadForce(veh_true)
-        self.rng = rng
+        self.rngs = list(rng) if isinstance(rng, (list, tuple)) else [rng]
         self.reset()
 
     def reset(self):
-        self.v = 0.0
-        self.integ = 0.0
-        self.noise_n = 0.0
+        B = len(self.rngs)
+        self.v = np.zeros(B)
+        self.integ = np.zeros(B)
+        self.noise_n = np.zeros(B)
 
-    def step(self, v_ref: float, a_ref: float, dt_s: float, *, traction_limit_n: float | None = None):
+    def step(self, v_ref, a_ref, dt_s: float, *, traction_limit_n: float | None = None):
         """Advance one step; returns (speed_mps, accel_mps2) of the roller over the step."""
         p = self.p
-        if v_ref <= 0.0 and self.v < p["stop_speed_mps"]:
-            # standing: brake held, integrator reset
-            self.integ = 0.0
-            a = -self.v / dt_s if self.v > 0 else 0.0
-            self.v = 0.0
-            return 0.0, a
-        e = v_ref - self.v
-        self.integ = float(np.clip(self.integ + e * dt_s, -p["integ_limit_m"], p["integ_limit_m"]))
-        f_ff = self.m_nom * a_ref + self.road_nom(v_ref)
-        # OU pedal noise (force), seeded
+        scalar = np.ndim(v_ref) == 0
+        v_ref = np.broadcast_to(np.asarray(v_ref, float), self.v.shape)
+        a_ref = np.broadcast_to(np.asarray(a_ref, float), self.v.shape)
+        v0 = self.v
+        standing = (v_ref <= 0.0) & (v0 < p["stop_speed_mps"])
+        e = v_ref - v0
+        self.integ = np.where(standing, 0.0, np.clip(self.integ + e * dt_s, -p["integ_limit_m"], p["integ_limit_m"]))
+        rn = self.road_nom
+        f_ff = self.m_nom * a_ref + np.where(v_ref > rn.v_stand, rn.f0, 0.0) + rn.c2 * v_ref * v_ref
+        # OU pedal noise (force), seeded per drive
         th = dt_s / p["noise_tau_s"]
-        self.noise_n += -th * self.noise_n + np.sqrt(2 * th) * p["noise_force_n"] * self.rng.standard_normal()
+        z = np.array([g.standard_normal() for g in self.rngs])
+        self.noise_n = self.noise_n - th * self.noise_n + np.sqrt(2 * th) * p["noise_force_n"] * z
         f_cmd = f_ff + self.m_nom * (p["kp_per_s"] * e + p["ki_per_s2"] * self.integ) + self.noise_n
-        f_max = p["max_wheel_power_kw"] * 1e3 / max(self.v, 1.0)
-        f_max = min(f_max, p["max_wheel_force_n"] if traction_limit_n is None else traction_limit_n)
-        f_cmd = min(f_cmd, f_max)
-        f_road = self.road_true(self.v)
+        f_max = p["max_wheel_power_kw"] * 1e3 / np.maximum(v0, 1.0)
+        f_max = np.minimum(f_max, p["max_wheel_force_n"] if traction_limit_n is None else traction_limit_n)
+        f_cmd = np.minimum(f_cmd, f_max)
+        rt = self.road_true
+        f_road = np.where(v0 > rt.v_stand, rt.f0, 0.0) + rt.c2 * v0 * v0
         a = (f_cmd - f_road) / self.m_true
-        v_new = self.v + a * dt_s
-        if v_new < 0.0:
-            v_new, a = 0.0, -self.v / dt_s
+        v_new = v0 + a * dt_s
+        neg = v_new < 0.0
+        a = np.where(neg, -v0 / dt_s, a)
+        v_new = np.where(neg, 0.0, v_new)
+        # standing: brake held
+        a = np.where(standing, -v0 / dt_s, a)
+        v_new = np.where(standing, 0.0, v_new)
         self.v = v_new
-        return v_new, a
+        if scalar and v_new.size == 1:
+            return float(v_new[0]), float(a[0])
+        return v_new.copy(), a

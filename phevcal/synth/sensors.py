@@ -48,17 +48,14 @@ def first_order_lag(x: np.ndarray, tau_s: float, dt_s: float) -> np.ndarray:
     if tau_s <= 0 or x.size == 0:
         return x.copy()
     a = float(np.exp(-dt_s / tau_s))
-    try:
-        from scipy.signal import lfilter
-        y, _ = lfilter([1.0 - a], [1.0, -a], x, zi=[a * x[0]])
-        return y
-    except ImportError:  # pragma: no cover
-        y = np.empty_like(x)
-        acc = x[0]
-        for i, xi in enumerate(x):
-            acc = a * acc + (1 - a) * xi
-            y[i] = acc
-        return y
+    b = 1.0 - a
+    # a plain loop: importing scipy.signal costs seconds, the loop costs ~10 ms per 20k samples
+    y = np.empty_like(x)
+    acc = float(x[0])
+    for i, xi in enumerate(x.tolist()):
+        acc = a * acc + b * xi
+        y[i] = acc
+    return y
 
 
 def apply_sensors(frame: dict, dt_s: float, rng: np.random.Generator, config: dict | None = None) -> dict:

@@ -23,16 +23,19 @@ def run(rb, seq, **kw):
     out = []
     for d in seq:
         p_bat, mode = rb.act(obs(d, **kw))
-        assert mode is None
+        assert mode == (None if rb.last["eng_on_cmd"] else 0)   # EV requested when off
         out.append((p_bat, rb.last["eng_on_cmd"]))
     return out
 
 
 def test_engine_off_below_threshold_battery_supplies_demand():
     rb = RuleBasedController(None, dt_s=1.0).reset(soc_target_frac=0.34)
-    p_bat, _ = rb.act(obs(ON - 3.0))
-    assert not rb.last["eng_on_cmd"]
-    assert p_bat == pytest.approx(ON - 3.0)
+    p_bat, mode = rb.act(obs(ON - 3.0))
+    assert not rb.last["eng_on_cmd"] and mode == 0
+    # the request covers EV's need (demand through the gears and the electric path, plus accessories)
+    assert p_bat > (ON - 3.0) / 0.97 / 0.88
+    p_regen, _ = rb.act(obs(-20.0))
+    assert -20.0 < p_regen < 0.0                 # braking: regen request above what EV recuperates
 
 
 def test_engine_starts_above_threshold_and_hysteresis_keeps_it_on():
@@ -66,8 +69,8 @@ def test_engine_power_includes_charge_power_when_soc_low():
 
 def test_charge_depleting_drives_electrically_then_latches_cs():
     rb = RuleBasedController(None).reset(soc_target_frac=0.34)
-    p_bat, _ = rb.act(obs(30.0, soc=0.80))
-    assert not rb.last["eng_on_cmd"] and not rb.last["cs_mode"] and p_bat == pytest.approx(30.0)
+    p_bat, mode = rb.act(obs(30.0, soc=0.80))
+    assert not rb.last["eng_on_cmd"] and not rb.last["cs_mode"] and mode == 0 and p_bat > 30.0
     rb.act(obs(5.0, soc=0.35))               # reaches target + margin: CS from now on
     assert rb.last["cs_mode"]
     rb.act(obs(5.0, soc=0.80))
@@ -89,12 +92,13 @@ def test_batch_equals_scalar_loop():
     speed = rng.uniform(0, 30, size=(60, 5))
     rb_b = RuleBasedController(None).reset()
     batch = [rb_b.act(dict(demand_power_kw=demand[k], veh_speed_mps=speed[k], soc_frac=soc[k],
-                           coolant_temp_c=np.full(5, 60.0)))[0] for k in range(60)]
+                           coolant_temp_c=np.full(5, 60.0))) for k in range(60)]
     for j in range(5):
         rb = RuleBasedController(None).reset()
         sc = [rb.act(dict(demand_power_kw=demand[k, j], veh_speed_mps=speed[k, j], soc_frac=soc[k, j],
-                          coolant_temp_c=60.0))[0] for k in range(60)]
-        np.testing.assert_allclose(sc, [b[j] for b in batch])
+                          coolant_temp_c=60.0)) for k in range(60)]
+        np.testing.assert_allclose([p for p, _ in sc], [b[0][j] for b in batch])
+        assert [-1 if m is None else m for _, m in sc] == [int(b[1][j]) for b in batch]
 
 
 def test_bad_parameters_are_named():
