@@ -290,6 +290,12 @@ def _torch_net(cell: str, n_in: int, hidden: int):
             h, _ = self.rec(z)
             return self.out(h[:, -1, :]).squeeze(-1)
 
+        def seq(self, x, state=None):
+            """Every step's output over a sequence, starting from (and returning) the state."""
+            z = torch.tanh(self.inp(x))
+            h, state = self.rec(z, state)
+            return self.out(h).squeeze(-1), state
+
     return Net()
 
 
@@ -297,7 +303,9 @@ class _TorchResidual(_ResidualEstimator):
     cell = "lstm"
 
     def __init__(self, hidden_size=32, learning_rate=3e-3, batch_size=256, max_epochs=40,
-                 patience=6, weight_decay=0.0, seed=0):
+                 patience=6, weight_decay=0.0, stream=False, tbptt_steps=64, seed=0):
+        self.stream = stream
+        self.tbptt_steps = tbptt_steps
         self.hidden_size = hidden_size
         self.learning_rate = learning_rate
         self.batch_size = batch_size
@@ -354,10 +362,42 @@ class _TorchResidual(_ResidualEstimator):
         return self
 
     def _predict_fast(self, X):
+        # small batches (the plant's step): the same network in numpy, without torch's per-call
+        # overhead; large batches: torch. Both are the same arithmetic (tested to agree).
+        if X.shape[0] <= 256:
+            return self._forward_np(self._xs(X)) * self.y_std_ + self.y_mean_
         import torch
         with torch.inference_mode():
             out = self.net_(torch.as_tensor(self._xs(X), dtype=torch.float32)).numpy()
         return out.astype(np.float64) * self.y_std_ + self.y_mean_
+
+    def _np_weights(self):
+        w = getattr(self, "_np_cache", None)
+        if w is None or w[0] is not self.net_:
+            sd = {k: v.detach().numpy().astype(np.float64) for k, v in self.net_.state_dict().items()}
+            b = sd["rec.bias_ih_l0"] + sd["rec.bias_hh_l0"]
+            w = (self.net_, sd["inp.weight"].T.copy(), sd["inp.bias"], sd["rec.weight_ih_l0"].T.copy(),
+                 sd["rec.weight_hh_l0"].T.copy(), b, sd["out.weight"].T.copy(), sd["out.bias"])
+            self._np_cache = w
+        return w[1:]
+
+    def _forward_np(self, Xs):
+        w_in, b_in, w_ih, w_hh, b, w_out, b_out = self._np_weights()
+        B, M, _ = Xs.shape
+        H = w_hh.shape[0]
+        pre = np.tanh(Xs @ w_in + b_in) @ w_ih + b  # (B, M, G*H)
+        h = np.zeros((B, H))
+        if self.cell == "lstm":
+            c = np.zeros((B, H))
+            for t in range(M):
+                g = pre[:, t] + h @ w_hh
+                ifo = 1.0 / (1.0 + np.exp(-g[:, np.r_[0:2 * H, 3 * H:4 * H]]))
+                c = ifo[:, H:2 * H] * c + ifo[:, :H] * np.tanh(g[:, 2 * H:3 * H])
+                h = ifo[:, 2 * H:] * np.tanh(c)
+        else:
+            for t in range(M):
+                h = np.tanh(pre[:, t] + h @ w_hh)
+        return (h @ w_out + b_out).reshape(-1)
 
     def _learned_meta(self):
         return {"n_epochs": self.n_epochs_}
@@ -375,6 +415,119 @@ class _TorchResidual(_ResidualEstimator):
         net.eval()
         self.net_ = net
         self.n_epochs_ = meta["learned"].get("n_epochs")
+
+
+    # -- streaming (stateful) use: ``stream=True`` ------------------------------------------
+    # The window of Eq. (15)/(17) is recomputed from a zero state at every step, which costs M
+    # recurrent steps per plant step. In streaming use the same network carries its state from
+    # the start of the test: each plant step is one recurrent step on [X(n), Y(n-1)]. It is
+    # trained on whole tests by truncated back-propagation through time (``tbptt_steps``, the
+    # history length the gradient sees), teacher-forced with the measured residual history, and
+    # early-stopped on the free-running validation error.
+    def fit_sequences(self, seqs, val_seqs=None):
+        """seqs: list of (A (T, C) inputs [X(k), Y(k-1)], y (T,), mask (T,) bool)."""
+        import torch
+        if not seqs:
+            raise ValueError("no training sequences")
+        A_all = np.concatenate([a for a, _, _ in seqs])
+        y_all = np.concatenate([y[m] for _, y, m in seqs])
+        self._fit_scaler(A_all[:, None, :], y_all)
+        self.n_history_ = 1
+        torch.manual_seed(int(self.seed))
+        net = _torch_net(self.cell, A_all.shape[1], int(self.hidden_size))
+        opt = torch.optim.Adam(net.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay)
+        B, T, C = len(seqs), max(len(a) for a, _, _ in seqs), A_all.shape[1]
+        Ap = np.zeros((B, T, C))
+        yp = np.zeros((B, T))
+        mp = np.zeros((B, T))
+        for b, (a, y, m) in enumerate(seqs):
+            Ap[b, :len(a)] = self._xs(a)
+            yp[b, :len(a)] = (y - self.y_mean_) / self.y_std_
+            mp[b, :len(a)] = m
+        At, yt, mt = (torch.as_tensor(v, dtype=torch.float32) for v in (Ap, yp, mp))
+        L = int(self.tbptt_steps)
+        best_state, best_loss, bad = None, np.inf, 0
+        self.val_curve_ = []
+        self.net_ = net
+        for epoch in range(int(self.max_epochs)):
+            net.train()
+            state = None
+            for s0 in range(0, T, L):
+                opt.zero_grad()
+                out, state = net.seq(At[:, s0:s0 + L], state)
+                m = mt[:, s0:s0 + L]
+                loss = torch.sum((out - yt[:, s0:s0 + L]) ** 2 * m) / torch.clamp(torch.sum(m), min=1.0)
+                loss.backward()
+                opt.step()
+                state = tuple(x.detach() for x in state) if isinstance(state, tuple) else state.detach()
+            net.eval()
+            self._np_cache = None
+            if val_seqs:
+                vl = self._free_run_mse(val_seqs)
+                self.val_curve_.append(vl)
+                if vl < best_loss - 1e-12:
+                    best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+                    best_loss, bad = vl, 0
+                else:
+                    bad += 1
+                    if bad >= self.patience:
+                        break
+        if best_state is not None:
+            net.load_state_dict(best_state)
+        net.eval()
+        self._np_cache = None
+        self.n_epochs_ = epoch + 1
+        return self
+
+    def _free_run_mse(self, seqs):
+        B, T = len(seqs), max(len(a) for a, _, _ in seqs)
+        F = seqs[0][0].shape[1] - 1
+        X = np.zeros((T, B, F))
+        G = np.zeros((T, B), bool)
+        Y = np.zeros((T, B))
+        for b, (a, y, m) in enumerate(seqs):
+            X[:len(a), b] = a[:, :F]
+            G[:len(a), b] = m
+            Y[:len(a), b] = y
+        st = self.stream_state(B)
+        last = np.zeros(B)
+        err = 0.0
+        n = 0
+        for t in range(T):
+            yh = self.stream_step(st, np.concatenate([X[t], last[:, None]], axis=1))
+            yh = np.where(G[t], yh, 0.0)
+            err += float(np.sum(((yh - Y[t]) ** 2)[G[t]]))
+            n += int(G[t].sum())
+            last = yh
+        return err / max(n, 1)
+
+    def predict_sequence(self, A):
+        """One-step outputs over a whole sequence A (T, C) from a zero state (measured history)."""
+        import torch
+        self._check_fitted()
+        with torch.inference_mode():
+            out, _ = self.net_.seq(torch.as_tensor(self._xs(np.asarray(A, float))[None], dtype=torch.float32))
+        return out.numpy()[0].astype(np.float64) * self.y_std_ + self.y_mean_
+
+    def stream_state(self, batch: int) -> dict:
+        H = int(self.hidden_size)
+        return {"h": np.zeros((batch, H)), "c": np.zeros((batch, H))}
+
+    def stream_step(self, state: dict, a) -> np.ndarray:
+        """One recurrent step for B streams: a (B, C) raw inputs -> outputs (B,); updates state."""
+        w_in, b_in, w_ih, w_hh, b, w_out, b_out = self._np_weights()
+        H = w_hh.shape[0]
+        g = np.tanh(((a - self.x_mean_) / self.x_std_) @ w_in + b_in) @ w_ih + b + state["h"] @ w_hh
+        if self.cell == "lstm":
+            i = 1.0 / (1.0 + np.exp(-g[:, :2 * H]))
+            o = 1.0 / (1.0 + np.exp(-g[:, 3 * H:]))
+            c = i[:, H:] * state["c"] + i[:, :H] * np.tanh(g[:, 2 * H:3 * H])
+            h = o * np.tanh(c)
+            state["c"] = c
+        else:
+            h = np.tanh(g)
+        state["h"] = h
+        return (h @ w_out + b_out).reshape(-1) * self.y_std_ + self.y_mean_
 
 
 class RNNResidual(_TorchResidual):

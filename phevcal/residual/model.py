@@ -48,7 +48,24 @@ class ResidualModel:
             return np.zeros((0, self.n_history, len(self.features) + 1)), np.zeros(0)
         return np.concatenate(Ws), np.concatenate(ys)
 
+    @property
+    def streaming(self) -> bool:
+        return bool(getattr(self.estimator, "stream", False))
+
+    def _seqs(self, tests):
+        out = []
+        for X, y, gate in tests or []:
+            X = np.asarray(X, float)
+            g = np.ones(len(y), bool) if (gate is None or not self.gated) else np.asarray(gate, bool)
+            ysrc = np.where(g, y, 0.0)
+            yprev = np.r_[0.0, ysrc[:-1]]
+            out.append((np.concatenate([X, yprev[:, None]], axis=1), np.asarray(y, float), g))
+        return out
+
     def fit(self, train_tests, val_tests=None):
+        if self.streaming:
+            self.estimator.fit_sequences(self._seqs(train_tests), self._seqs(val_tests))
+            return self
         W, y = self._windows(train_tests)
         Wv, yv = self._windows(val_tests) if val_tests else (None, None)
         self.estimator.fit(W, y, Wv, yv)
@@ -58,8 +75,12 @@ class ResidualModel:
     def one_step(self, X, y, gate=None) -> np.ndarray:
         """Residual prediction with the measured residual history (the paper's mode)."""
         ysrc = np.where(gate, y, 0.0) if (self.gated and gate is not None) else y
-        W = window_inputs(X, ysrc, self.n_history)
-        out = self.estimator.predict(W)
+        if self.streaming:
+            A = self._seqs([(X, y, gate)])[0][0]
+            out = self.estimator.predict_sequence(A)
+        else:
+            W = window_inputs(X, ysrc, self.n_history)
+            out = self.estimator.predict(W)
         if self.gated and gate is not None:
             out = np.where(gate, out, 0.0)
         return out
@@ -99,7 +120,8 @@ class ResidualModel:
     # -- persistence ---------------------------------------------------------------------
     def spec(self) -> dict:
         return {"target": self.target, "family": self.estimator.family, "features": self.features,
-                "n_history": self.n_history, "gated": self.gated, "unit": self.unit}
+                "n_history": self.n_history, "gated": self.gated, "unit": self.unit,
+                "streaming": self.streaming}
 
     def save(self, directory) -> list[str]:
         d = Path(directory)
@@ -122,15 +144,27 @@ class ResidualStepper:
 
     def __init__(self, model: ResidualModel, batch: int):
         self.model = model
+        self.B = int(batch)
+        self.stream = model.streaming
         self.buf = HistoryBuffer(len(model.features), model.n_history, batch)
+        self.reset()
 
     def reset(self):
         self.buf.reset()
+        if self.stream:
+            self.state = self.model.estimator.stream_state(self.B)
+            self.last = np.zeros(self.B)
 
     def step(self, x, gate=None) -> np.ndarray:
-        W = self.buf.push(x)
-        y = self.model.estimator._predict_fast(W)
+        if self.stream:
+            x = np.asarray(x, dtype=np.float64).reshape(self.B, -1)
+            y = self.model.estimator.stream_step(self.state, np.concatenate([x, self.last[:, None]], axis=1))
+        else:
+            y = self.model.estimator._predict_fast(self.buf.push(x))
         if self.model.gated and gate is not None:
             y = np.where(np.asarray(gate, bool).reshape(-1), y, 0.0)
-        self.buf.record(y)
+        if self.stream:
+            self.last = y.copy()
+        else:
+            self.buf.record(y)
         return y

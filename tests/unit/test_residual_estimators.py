@@ -127,3 +127,39 @@ def test_gated_model_is_zero_when_engine_off():
     rm.fit([(Xa, np.where(gate, ya, 0.0), gate)])
     fr = rm.free_run(Xa, gate)
     assert np.all(fr[~gate] == 0.0) and np.any(fr[gate] != 0.0)
+
+
+@pytest.mark.parametrize("family", ["rnn", "lstm"])
+def test_numpy_stepping_path_equals_torch(family):
+    W, y, Wv, yv = _data()
+    est = make_estimator(family, seed=1, **SMALL[family]).fit(W, y)
+    with torch.inference_mode():
+        ref = est.net_(torch.as_tensor(est._xs(Wv), dtype=torch.float32)).numpy() * est.y_std_ + est.y_mean_
+    np.testing.assert_allclose(est._predict_fast(Wv[:50]), ref[:50], rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("family", ["rnn", "lstm"])
+def test_streaming_recurrent_model(family, tmp_path):
+    """stream=True: stateful use, one recurrent step per plant step; same checks of the API."""
+    Xa, ya = _series(500, 1)
+    Xb, yb = _series(200, 2)
+    p = dict(SMALL[family], stream=True, tbptt_steps=32)
+    rm = ResidualModel(make_estimator(family, seed=2, **p), ["a", "b"], 4, "coolant")
+    assert rm.fit([(Xa, ya, None)], [(Xb, yb, None)]) is rm and rm.streaming
+    one = rm.one_step(Xb, yb)
+    free = rm.free_run(Xb)
+    assert mae(yb, one) < 0.5 * mae(yb, np.full_like(yb, ya.mean()))
+    assert mae(yb, free) < 0.7 * mae(yb, np.full_like(yb, ya.mean()))
+    # the numpy stepping equals torch's sequence pass when fed the same (measured) history
+    st = rm.stepper(batch=1)
+    yprev = np.r_[0.0, yb[:-1]]
+    outs = [rm.estimator.stream_step(st.state, np.r_[Xb[t], yprev[t]][None])[0] for t in range(30)]
+    np.testing.assert_allclose(outs, one[:30], rtol=1e-4, atol=1e-5)
+    # same seed, same model; save/load keeps it streaming
+    again = ResidualModel(make_estimator(family, seed=2, **p), ["a", "b"], 4, "coolant").fit(
+        [(Xa, ya, None)], [(Xb, yb, None)])
+    np.testing.assert_allclose(again.free_run(Xb), free, rtol=1e-6, atol=1e-8)
+    rm.save(tmp_path / "m")
+    back = ResidualModel.load(tmp_path / "m")
+    assert back.streaming
+    np.testing.assert_allclose(back.free_run(Xb), free, rtol=1e-5, atol=1e-7)
