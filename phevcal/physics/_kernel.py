@@ -218,3 +218,152 @@ if HAVE_NUMBA:
             out_b[b, 4] = not ok[k, 4]
             out_b[b, 5] = denied
             out_i[b] = k
+
+
+# ---------------------------------------------------------------------------------------------
+# the rest of a plant step (MVM Eq. 2-9, battery Eq. 21, coolant Eq. 10, oil, exhaust, ECU)
+MVM_KEYS = ("stoich_afr", "lhv_kj_per_g", "mu", "xi", "coolant_target_c", "coolant_cold_ref_c", "throttle_cd",
+            "throttle_diameter_mm", "throttle_closed_deg", "gamma", "gas_constant_jpkgk", "ambient_press_kpa",
+            "intake_volume_l", "c1", "c2", "c3", "exhaust_press_ratio", "s1", "s2", "s3", "s4", "egr_max_frac",
+            "egr_flow_coeff_gps_per_kpa", "egr_enable_coolant_c", "lambda_enrich", "lambda_enrich_load_frac")
+TH_KEYS = ("exhaust_heat_frac", "radiator_ua_kw_per_k", "thermostat_open_c", "thermostat_full_c",
+           "convection_ua_kw_per_k", "cabin_setpoint_c", "cabin_heater_kw_per_k", "cabin_heater_max_kw",
+           "cabin_heater_min_coolant_c", "cabin_heater_full_coolant_c", "oil_heat_capacity_kj_per_k",
+           "oil_coolant_ua_kw_per_k", "oil_friction_heat_frac", "oil_ambient_ua_kw_per_k", "intake_heating_frac",
+           "exhaust_temp_idle_c", "exhaust_temp_full_c", "exhaust_temp_tau_s", "egr_cooler_effectiveness")
+ECU_KEYS = ("spark_adv_base_deg", "spark_adv_part_load_deg", "spark_cold_retard_deg", "inj_timing_base_deg",
+            "inj_timing_per_krpm_deg", "valve_timing_max_deg", "oil_press_idle_kpa", "oil_press_per_krpm_kpa")
+POST_COLS = ("intake_press_kpa", "exhaust_press_kpa", "throttle_air_gps", "egr_flow_gps", "cyl_air_gps",
+             "egr_valve_frac", "throttle_deg", "lambda_ratio", "lambda_cmd", "vol_eff_frac", "fuel_rate_d_gps",
+             "boost_press_kpa", "fuel_rate_q_gps", "fuel_rate_a_gps", "fuel_rate_gps", "bat_current_a",
+             "bat_voltage_v", "soc_frac", "coolant_temp_c", "oil_temp_c", "exhaust_temp_c", "egr_temp_c",
+             "q_exh_kw", "q_rad_kw", "q_cab_kw", "q_conv_kw", "q_net_kw", "spark_adv_deg", "inj_timing_deg",
+             "valve_timing_deg", "oil_press_kpa", "bat_short", "t_max_nm")
+
+
+def pack_post(veh):
+    e = veh.engine
+    q = np.array([getattr(e.mvm, k) for k in MVM_KEYS] + [getattr(e.thermal, k) for k in TH_KEYS]
+                 + [getattr(veh.ecu, k) for k in ECU_KEYS]
+                 + [e.thermal.mass_kg * e.thermal.cp_kj_per_kgk, veh.engine_map.max_power_kw, veh.battery.capacity_ah],
+                 dtype=float)
+    em, bat = veh.engine_map, veh.battery
+    return (q, np.array([em._fuel.x0, em._fuel.dx, em._fuel.nx, em._fuel.y0, em._fuel.dy, em._fuel.ny]), em._fuel.z,
+            np.array([em._wot.x0, em._wot.dx]), em._wot.y, np.array([bat._ocv.x0, bat._ocv.dx]), bat._ocv.y,
+            np.array([bat._rd.x0, bat._rd.dx]), bat._rd.y, np.array([bat._rc.x0, bat._rc.dx]), bat._rc.y)
+
+
+_NM, _NT, _NE = len(MVM_KEYS), len(TH_KEYS), len(ECU_KEYS)
+
+if HAVE_NUMBA:
+    @njit(cache=True)
+    def post_step(dt, s_e_a, t_e_a, p_e_a, p_bat_a, fuel_q_a, eng_on_a, loss_a, fuel_eff_a, q_eff_a, soc_a, tc_a,
+                  to_a, ta_a, texh_a, pint_a, q, gf, zf, gw, yw, gocv, yocv, grd, yrd, grc, yrc, out):
+        """Vectorised over B plants: writes the POST_COLS columns of ``out`` (B, len(POST_COLS))."""
+        (L_th, lhv, mu, xi, t_star, t_c0, cd, dia, th0, gam, R, p_amb, v_int, c1, c2, c3, eps, s1, s2, s3, s4, egr_max,
+         k_egr, egr_on_c, lam_en, lam_load) = q[0:26]
+        (x_exh, ua_rad, t_open, t_full, ua_conv, cab_set, cab_k, cab_max, cab_lo, cab_hi, c_oil, ua_oc, f_oil, ua_oa,
+         f_int, t_idle, t_fullx, tau_exh, egr_eff) = q[26:45]
+        (sa_base, sa_part, sa_cold, inj_base, inj_krpm, vt_max, poil_idle, poil_krpm) = q[45:53]
+        cap, pmax, cap_ah = q[53], q[54], q[55]
+        a_bore = math.pi / 4.0 * (dia / 1000.0) ** 2
+        psi_c = math.sqrt(1.0 - 1.0 / eps)
+        for b in range(s_e_a.size):
+            on = eng_on_a[b]
+            s_e, t_e, p_e = s_e_a[b], t_e_a[b], p_e_a[b]
+            tc, ta, to = tc_a[b], ta_a[b], to_a[b]
+            loss = loss_a[b]
+            t_int = ta + f_int * (tc - ta)
+            fuel_q = fuel_q_a[b]
+            if loss > 0.0:
+                fuel_q = _i2(gf, zf, s_e, max(t_e + loss, 0.0)) if (on and s_e > 0) else 0.0
+            t_ind = t_e + loss
+            t_max = _i1(gw, yw, s_e)
+            # MVM
+            w = s_e * (math.pi / 30.0)
+            tmax1 = max(t_max, 1.0)
+            load = t_ind / tmax1
+            xl = min(max((load - lam_load) / (1.0 - lam_load), 0.0), 1.0)
+            lam = 1.0 - (1.0 - lam_en) * xl
+            m_air = fuel_q * lam * L_th
+            win = min(max(min((load - 0.1) / 0.2, (0.85 - load) / 0.25), 0.0), 1.0)
+            x_egr = egr_max * win if tc >= egr_on_c else 0.0
+            m_egr_t = m_air * x_egr / (1.0 - x_egr)
+            w1 = max(w, 1.0)
+            p_ss = (c1 * (m_air + m_egr_t) + c3 * w1) / (c2 * w1)
+            t_k = t_int + 273.15
+            tau = v_int / 1000.0 * 1e6 * c1 / (R * t_k * c2 * w1)
+            p_prev = pint_a[b]
+            if on:
+                p_int = p_ss + (p_prev - p_ss) * math.exp(-dt / tau)
+            else:
+                p_int = p_amb
+            unit = k_egr * 1.0 * eps * p_int * psi_c
+            vp = min(m_egr_t / max(unit, 1e-9), 1.0) if (on and unit > 0) else 0.0
+            m_egr = vp * unit if on else 0.0
+            store = (v_int / 1000.0) * (p_int - p_prev) * 1e6 / (R * t_k * dt)
+            m_at = max(m_air + store, 0.0) if on else 0.0
+            m_ac = m_at + m_egr - store if on else 0.0
+            p0 = max(p_amb, p_int / 0.95)
+            theta = 0.0
+            if on:
+                t0 = ta + 273.15
+                kk = cd * math.sqrt(gam) / math.sqrt(R * t0)
+                r_ = min(p_int / p0, 1.0)
+                psi = math.sqrt(max(2.0 * gam / (gam - 1.0) * (1.0 - r_ ** ((gam - 1.0) / gam)), 0.0))
+                den = kk * a_bore * p_int * 1e6 * psi
+                omc = m_at / den if den > 0 else 1.0
+                cc = min(max(1.0 - omc, 0.0), 1.0)
+                theta = min(th0 + math.degrees(math.acos(cc)), 90.0)
+            xc = (t_star - tc) / (t_star - t_c0)
+            cold = 1.0 + mu * max(xc, 0.0) ** xi
+            m_d = max(m_at, 0.0) / (lam * L_th) * cold if on else 0.0
+            fresh = max(m_ac - m_egr, 0.0)
+            lam_meas = fresh / (L_th * max(m_d, 1e-9)) if (on and m_d > 1e-6) else 1.0
+            veff = (s1 + s2 * w + s3 * w ** 3 + s4 * p_int) if on else 0.0
+            fuel_a = 0.5 * (m_d + fuel_q)
+            fuel = max(fuel_a + fuel_eff_a[b], 0.0) if on else 0.0
+            # battery (Eq. 21)
+            soc = soc_a[b]
+            p_bat = p_bat_a[b]
+            u_oc = _i1(gocv, yocv, soc)
+            r_int = _i1(grd, yrd, soc) if p_bat >= 0 else _i1(grc, yrc, soc)
+            disc = u_oc * u_oc - 4.0 * r_int * p_bat * 1000.0
+            cur = (u_oc - math.sqrt(max(disc, 0.0))) / (2.0 * r_int)
+            # coolant (Eq. 10) and oil
+            waste = max(fuel * lhv - p_e, 0.0)
+            q_exh = x_exh * waste
+            opening = min(max((tc - t_open) / (t_full - t_open), 0.0), 1.0)
+            q_rad = ua_rad * opening * max(tc - ta, 0.0)
+            dem = min(max(cab_k * (cab_set - ta), 0.0), cab_max)
+            q_cab = dem * min(max((tc - cab_lo) / (cab_hi - cab_lo), 0.0), 1.0)
+            q_conv = ua_conv * (tc - ta)
+            q_net = waste - (q_exh + q_rad + q_cab + q_conv) + q_eff_a[b]
+            tc_new = tc + dt * q_net / cap
+            to_new = to + dt * ((ua_oc * (tc - to) + f_oil * waste - ua_oa * (to - ta)) / c_oil)
+            if on:
+                xe = math.sqrt(min(max(p_e / pmax, 0.0), 1.0))
+                t_tgt = t_idle + (t_fullx - t_idle) * xe
+            else:
+                t_tgt = ta
+            t_exh = t_tgt + (texh_a[b] - t_tgt) * math.exp(-dt / tau_exh)
+            # ECU schedules
+            ld = min(t_ind / tmax1, 1.0)
+            krpm = s_e / 1000.0
+            o = out[b]
+            o[0], o[1], o[2], o[3], o[4], o[5] = p_int, (eps * p_int if on else p_amb), m_at, m_egr, m_ac, vp
+            o[6], o[7], o[8], o[9], o[10], o[11] = theta, lam_meas, (lam if on else 1.0), veff, m_d, (p0 if on else p_amb)
+            o[12], o[13], o[14], o[15], o[16] = fuel_q, fuel_a, fuel, cur, u_oc - cur * r_int
+            o[17] = soc - cur * dt / (3600.0 * cap_ah)
+            o[18], o[19], o[20] = tc_new, to_new, t_exh
+            o[21] = (t_exh - egr_eff * (t_exh - tc)) if on else ta
+            o[22], o[23], o[24], o[25], o[26] = q_exh, q_rad, q_cab, q_conv, q_net
+            if on:
+                o[27] = sa_base + sa_part * (1.0 - ld) - (sa_cold if tc < 40.0 else 0.0)
+                o[28] = inj_base + inj_krpm * krpm
+                o[29] = vt_max * 4.0 * ld * (1.0 - ld)
+                o[30] = (poil_idle + poil_krpm * krpm) * (1.0 - 0.003 * min(max(to - 40.0, -60.0), 80.0))
+            else:
+                o[27], o[28], o[29], o[30] = 0.0, 0.0, 0.0, 0.0
+            o[31] = 1.0 if disc < 0 else 0.0
+            o[32] = t_max

@@ -120,6 +120,10 @@ class PhysicsPlant:
         e = veh.engine
         self._mvm, self._th = e.mvm, e.thermal
         self._cap = th_mod.heat_capacity_kj_per_k(e.thermal)
+        rd = veh.road
+        self._road = (veh.mass_kg, veh.mass_kg * rd.gravity_mps2 * rd.crr, veh.mass_kg * veh.inertia_mass_factor,
+                      0.5 * rd.air_density_kgpm3 * rd.cd * rd.frontal_area_m2, veh.wheel_radius_m,
+                      rd.standstill_speed_mps)
         if backend not in ("auto", "numba", "numpy"):
             raise PhevcalError(f"unknown backend '{backend}'", channel="backend", fix="use auto, numba or numpy")
         self.backend = "numpy"
@@ -130,6 +134,10 @@ class PhysicsPlant:
                 self._kern = _kernel
                 self._tabs = _kernel.pack(veh)
                 self._kout = (np.zeros((self.B, 13)), np.zeros((self.B, 6), bool), np.zeros(self.B, np.int64))
+                self._ptabs = _kernel.pack_post(veh)
+                self._pout = np.zeros((self.B, len(_kernel.POST_COLS)))
+                self._pcol = {name: i for i, name in enumerate(_kernel.POST_COLS)}
+                self._zeros = np.zeros(self.B)
             elif backend == "numba":
                 raise PhevcalError("numba is not available", channel="backend", fix="pip install numba or use backend='numpy'")
         self.reset()
@@ -181,15 +189,15 @@ class PhysicsPlant:
         if not (np.all(np.isfinite(v)) and np.all(np.isfinite(a)) and np.all(np.isfinite(p_req))):
             raise PhevcalError("non-finite plant input", channel="speed_mps/accel_mps2/p_bat_req_kw",
                                fix="pass finite numbers")
-        # --- road load and the four modes
-        rd = veh.road
-        rolling = np.where(v > rd.standstill_speed_mps, veh.mass_kg * rd.gravity_mps2 * rd.crr, 0.0)
+        # --- road load and the four modes (as road_load.wheel_demand)
+        m_kg, crr_n, m_eff, aero, r_w, v_stand = self._road
+        rolling = np.where(v > v_stand, crr_n, 0.0)
         if np.any(grade_rad):
             g = self._arr(grade_rad, "grade_rad")
-            rolling = rolling * np.cos(g) + veh.mass_kg * rd.gravity_mps2 * np.sin(g)
-        force = veh.mass_kg * veh.inertia_mass_factor * a + rolling + self._aero_k * v * v
-        ww = v / veh.wheel_radius_m
-        t_w = force * veh.wheel_radius_m
+            rolling = rolling * np.cos(g) + m_kg * veh.road.gravity_mps2 * np.sin(g)
+        force = m_eff * a + rolling + aero * v * v
+        ww = v / r_w
+        t_w = force * r_w
         req = _mode_codes(mode_req, B)
         if self.backend == "numba":
             eta = veh.driveline.gear_efficiency_frac
@@ -253,51 +261,82 @@ class PhysicsPlant:
             p_bat = p_bat + eff["elec_load_kw"]
         else:
             loss = 0.0
-        t_ind = t_e + loss
-        t_max = em._wot(s_e)
-        # --- engine mean-value model
-        mv = mvm_mod.mvm_step(mvm, p_int_prev_kpa=st.intake_press_kpa, speed_rpm=s_e, torque_nm=t_ind,
-                              max_torque_nm=t_max, fuel_q_gps=fuel_q, eng_on=eng_on,
-                              coolant_temp_c=st.coolant_temp_c, ambient_temp_c=st.ambient_temp_c,
-                              intake_temp_c=t_int, dt_s=dt)
-        fuel_d = mv["fuel_rate_d_gps"]
-        fuel_a = 0.5 * (fuel_d + fuel_q)
-        fuel = fuel_a
-        if eff is not None:
-            fuel = np.where(eng_on, np.maximum(fuel_a + eff["fuel_rate_gps"], 0.0), 0.0)
-        # --- battery (Eq. 21)
-        u_oc = bat._ocv(st.soc_frac)
-        r_int = np.where(p_bat >= 0, bat._rd(st.soc_frac), bat._rc(st.soc_frac))
-        disc = u_oc * u_oc - 4.0 * r_int * p_bat * 1000.0
-        bat_short = disc < 0
-        cur = (u_oc - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * r_int)
-        u_term = u_oc - cur * r_int
-        soc = st.soc_frac - cur * dt / (3600.0 * bat.capacity_ah)
-        # --- thermal (Eq. 10) and oil
-        waste = np.maximum(fuel * mvm.lhv_kj_per_g - p_e, 0.0)
         tc, ta = st.coolant_temp_c, st.ambient_temp_c
-        q_exh = th.exhaust_heat_frac * waste
-        q_rad = th_mod.radiator_heat_kw(th, tc, ta)
-        q_cab = th_mod.cabin_heat_kw(th, tc, ta)
-        q_conv = th.convection_ua_kw_per_k * (tc - ta)
-        q_eff = 0.0 if eff is None else eff["coolant_heat_kw"]
-        q_net = waste - (q_exh + q_rad + q_cab + q_conv) + q_eff
-        tc_new = tc + dt * q_net / self._cap
-        to = st.oil_temp_c
-        to_new = to + dt * ((th.oil_coolant_ua_kw_per_k * (tc - to) + th.oil_friction_heat_frac * waste
-                             - th.oil_ambient_ua_kw_per_k * (to - ta)) / th.oil_heat_capacity_kj_per_k)
-        t_exh_tgt = th_mod.exhaust_temp_target_c(th, p_e, em.max_power_kw, eng_on, ta)
-        t_exh = t_exh_tgt + (st.exhaust_temp_c - t_exh_tgt) * np.exp(-dt / th.exhaust_temp_tau_s)
-        # --- ECU schedules
-        ecu = veh.ecu
-        load = np.minimum(t_ind / np.maximum(t_max, 1.0), 1.0)
-        krpm = s_e / 1000.0
-        spark = np.where(eng_on, ecu.spark_adv_base_deg + ecu.spark_adv_part_load_deg * (1.0 - load)
-                         - np.where(tc < 40.0, ecu.spark_cold_retard_deg, 0.0), 0.0)
-        inj = np.where(eng_on, ecu.inj_timing_base_deg + ecu.inj_timing_per_krpm_deg * krpm, 0.0)
-        vt = np.where(eng_on, ecu.valve_timing_max_deg * 4.0 * load * (1.0 - load), 0.0)
-        p_oil = np.where(eng_on, (ecu.oil_press_idle_kpa + ecu.oil_press_per_krpm_kpa * krpm)
-                         * (1.0 - 0.003 * np.clip(to - 40.0, -60.0, 80.0)), 0.0)
+        if self.backend == "numba":
+            o = self._pout
+            z = self._zeros
+            if eff is None:
+                lossv, fe, qe = z, z, z
+            else:
+                lossv = np.broadcast_to(np.asarray(loss, float), (B,)).astype(float)
+                fe = np.broadcast_to(np.asarray(eff["fuel_rate_gps"], float), (B,)).astype(float)
+                qe = np.broadcast_to(np.asarray(eff["coolant_heat_kw"], float), (B,)).astype(float)
+            self._kern.post_step(dt, s_e, t_e, p_e, np.asarray(p_bat, float), fuel_q, eng_on, lossv, fe, qe,
+                                 st.soc_frac, st.coolant_temp_c, st.oil_temp_c, st.ambient_temp_c, st.exhaust_temp_c,
+                                 st.intake_press_kpa, *self._ptabs, o)
+            c = self._pcol
+            mv = {kk: o[:, c[kk]].copy() for kk in ("intake_press_kpa", "exhaust_press_kpa", "throttle_air_gps",
+                                                    "egr_flow_gps", "cyl_air_gps", "egr_valve_frac", "throttle_deg",
+                                                    "lambda_ratio", "lambda_cmd", "vol_eff_frac", "boost_press_kpa")}
+            fuel_q, fuel_d, fuel_a, fuel = (o[:, c[kk]].copy() for kk in
+                                            ("fuel_rate_q_gps", "fuel_rate_d_gps", "fuel_rate_a_gps", "fuel_rate_gps"))
+            cur, u_term, soc = o[:, c["bat_current_a"]].copy(), o[:, c["bat_voltage_v"]].copy(), o[:, c["soc_frac"]].copy()
+            tc_new, to_new, t_exh = o[:, c["coolant_temp_c"]].copy(), o[:, c["oil_temp_c"]].copy(), o[:, c["exhaust_temp_c"]].copy()
+            egr_t = o[:, c["egr_temp_c"]].copy()
+            q_exh, q_rad, q_cab, q_conv, q_net = (o[:, c[kk]].copy() for kk in ("q_exh_kw", "q_rad_kw", "q_cab_kw",
+                                                                               "q_conv_kw", "q_net_kw"))
+            spark, inj, vt, p_oil = (o[:, c[kk]].copy() for kk in ("spark_adv_deg", "inj_timing_deg", "valve_timing_deg",
+                                                                  "oil_press_kpa"))
+            bat_short = o[:, c["bat_short"]] > 0.5
+            t_max = o[:, c["t_max_nm"]].copy()
+            t_ind = t_e + lossv
+        else:
+            t_ind = t_e + loss
+            t_max = em._wot(s_e)
+            # --- engine mean-value model
+            mv = mvm_mod.mvm_step(mvm, p_int_prev_kpa=st.intake_press_kpa, speed_rpm=s_e, torque_nm=t_ind,
+                                  max_torque_nm=t_max, fuel_q_gps=fuel_q, eng_on=eng_on,
+                                  coolant_temp_c=st.coolant_temp_c, ambient_temp_c=st.ambient_temp_c,
+                                  intake_temp_c=t_int, dt_s=dt)
+            fuel_d = mv["fuel_rate_d_gps"]
+            fuel_a = 0.5 * (fuel_d + fuel_q)
+            fuel = fuel_a
+            if eff is not None:
+                fuel = np.where(eng_on, np.maximum(fuel_a + eff["fuel_rate_gps"], 0.0), 0.0)
+            # --- battery (Eq. 21)
+            u_oc = bat._ocv(st.soc_frac)
+            r_int = np.where(p_bat >= 0, bat._rd(st.soc_frac), bat._rc(st.soc_frac))
+            disc = u_oc * u_oc - 4.0 * r_int * p_bat * 1000.0
+            bat_short = disc < 0
+            cur = (u_oc - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * r_int)
+            u_term = u_oc - cur * r_int
+            soc = st.soc_frac - cur * dt / (3600.0 * bat.capacity_ah)
+            # --- thermal (Eq. 10) and oil
+            waste = np.maximum(fuel * mvm.lhv_kj_per_g - p_e, 0.0)
+            tc, ta = st.coolant_temp_c, st.ambient_temp_c
+            q_exh = th.exhaust_heat_frac * waste
+            q_rad = th_mod.radiator_heat_kw(th, tc, ta)
+            q_cab = th_mod.cabin_heat_kw(th, tc, ta)
+            q_conv = th.convection_ua_kw_per_k * (tc - ta)
+            q_eff = 0.0 if eff is None else eff["coolant_heat_kw"]
+            q_net = waste - (q_exh + q_rad + q_cab + q_conv) + q_eff
+            tc_new = tc + dt * q_net / self._cap
+            to = st.oil_temp_c
+            to_new = to + dt * ((th.oil_coolant_ua_kw_per_k * (tc - to) + th.oil_friction_heat_frac * waste
+                                 - th.oil_ambient_ua_kw_per_k * (to - ta)) / th.oil_heat_capacity_kj_per_k)
+            t_exh_tgt = th_mod.exhaust_temp_target_c(th, p_e, em.max_power_kw, eng_on, ta)
+            t_exh = t_exh_tgt + (st.exhaust_temp_c - t_exh_tgt) * np.exp(-dt / th.exhaust_temp_tau_s)
+            # --- ECU schedules
+            ecu = veh.ecu
+            load = np.minimum(t_ind / np.maximum(t_max, 1.0), 1.0)
+            krpm = s_e / 1000.0
+            spark = np.where(eng_on, ecu.spark_adv_base_deg + ecu.spark_adv_part_load_deg * (1.0 - load)
+                             - np.where(tc < 40.0, ecu.spark_cold_retard_deg, 0.0), 0.0)
+            inj = np.where(eng_on, ecu.inj_timing_base_deg + ecu.inj_timing_per_krpm_deg * krpm, 0.0)
+            vt = np.where(eng_on, ecu.valve_timing_max_deg * 4.0 * load * (1.0 - load), 0.0)
+            p_oil = np.where(eng_on, (ecu.oil_press_idle_kpa + ecu.oil_press_per_krpm_kpa * krpm)
+                             * (1.0 - 0.003 * np.clip(to - 40.0, -60.0, 80.0)), 0.0)
+            egr_t = np.where(eng_on, th_mod.egr_temp_c(th, t_exh, tc), ta)
         # --- limits and bookkeeping
         soc_bad = (soc < bat.soc_min_frac) | (soc > bat.soc_max_frac)
         violation = (flags["engine"] | flags["mg1"] | flags["mg2"] | flags["battery"] | soc_bad | bat_short
@@ -317,7 +356,7 @@ class PhysicsPlant:
             "spark_adv_deg": spark, "inj_timing_deg": inj, "egr_valve_frac": mv["egr_valve_frac"],
             "valve_timing_deg": vt, "lambda_ratio": mv["lambda_ratio"], "intake_press_kpa": mv["intake_press_kpa"],
             "exhaust_press_kpa": mv["exhaust_press_kpa"], "intake_temp_c": t_int, "exhaust_temp_c": t_exh,
-            "egr_temp_c": np.where(eng_on, th_mod.egr_temp_c(th, t_exh, tc), ta),
+            "egr_temp_c": egr_t,
             "throttle_air_gps": mv["throttle_air_gps"], "egr_flow_gps": mv["egr_flow_gps"],
             "cyl_air_gps": mv["cyl_air_gps"], "vol_eff_frac": mv["vol_eff_frac"], "coolant_temp_c": tc_new,
             "oil_temp_c": to_new, "oil_press_kpa": p_oil, "fuel_rate_gps": fuel,
@@ -338,14 +377,10 @@ class PhysicsPlant:
             "q_exh_kw": q_exh, "q_rad_kw": q_rad, "q_cab_kw": q_cab, "q_conv_kw": q_conv, "q_net_kw": q_net,
             "t_since_engine_start_s": t_start, "t_since_engine_stop_s": t_stop, "t_since_mode_change_s": t_mode,
         }
-        if self.batch is None:
-            ints = {kk: out.pop(kk) for kk in _NON_FLOAT}
-            vals = np.concatenate([np.broadcast_to(np.asarray(vv, float).reshape(-1), (1,)) for vv in out.values()])
-            res = dict(zip(out.keys(), vals.tolist()))
-            res["mode"] = int(ints["mode"][0])
-            for kk in _NON_FLOAT[1:]:
-                res[kk] = bool(ints[kk][0])
-            return res
+        if self.batch is None:  # plain Python scalars (float; int for mode; bool for flags)
+            nd = np.ndarray
+            return {kk: (vv[0].item() if vv.__class__ is nd else (vv.item() if hasattr(vv, "item") else vv))
+                    for kk, vv in out.items()}
         return out
 
     # helpers ------------------------------------------------------------------
