@@ -39,13 +39,25 @@ def drive(plant, veh, cyc, n=None, soc0=0.34):
     return outs
 
 
-def test_numba_and_numpy_backends_agree(veh):
+def _all_effects(s):
+    on = float(s["eng_on"])
+    return {"fuel_rate_gps": 0.05 * on, "coolant_heat_kw": -0.5, "elec_load_kw": 0.3,
+            "eng_torque_loss_nm": 4.0 * on * (s["oil_temp_c"] < 80)}
+
+
+@pytest.mark.parametrize("tc0,effects", [(25.0, None), (85.0, [_all_effects])])
+def test_numba_and_numpy_backends_agree(veh, tc0, effects):
+    from phevcal.physics import _kernel
+    if not _kernel.HAVE_NUMBA:
+        pytest.skip("numba not importable here")
     cyc = load_cycle("wltc")
-    pa = PhysicsPlant(veh, backend="numpy")
-    pb = PhysicsPlant(veh, backend="auto")
+    pa = PhysicsPlant(veh, backend="numpy", effects=effects)
+    pb = PhysicsPlant(veh, backend="numba", effects=effects)
+    assert pb.backend == "numba"
     for p in (pa, pb):
-        p.reset(soc_frac=0.34, coolant_temp_c=25.0, ambient_temp_c=25.0)
+        p.reset(soc_frac=0.34, coolant_temp_c=tc0, ambient_temp_c=25.0, oil_temp_c=tc0 - 10)
     oa, ob = drive(pa, veh, cyc, 400), drive(pb, veh, cyc, 400)
+    assert any(o["egr_valve_frac"] > 0 for o in oa) or tc0 < 60
     for k in oa[0]:
         x = np.array([o[k] for o in oa], float)
         y = np.array([o[k] for o in ob], float)
