@@ -242,3 +242,28 @@ def test_two_processes_identical_inputs_make_one_version(home):
     assert [m["version"] for m in ms] == [1, 1] and ms[0]["hash"] == ms[1]["hash"]
     assert sorted(m["reused"] for m in ms) == [False, True]
     assert [p.name for p in (home / "datasets" / "camry").iterdir() if not p.name.startswith(".")] == ["v1"]
+
+
+RAW = Path(__file__).resolve().parents[2] / "raw_data"
+
+
+@pytest.mark.skipif(not (RAW / "manifest.json").exists(), reason="the synth sample logs (raw_data/) are not built")
+def test_synth_sample_logs_ingest(home):
+    ref = {t["test_id"]: t for t in json.loads((RAW / "manifest.json").read_text())["tests"]}
+    pick = {}
+    for tid, t in sorted(ref.items()):  # one test per cycle keeps it quick
+        pick.setdefault(t["cycle"], tid)
+    files = [RAW / ref[tid]["file"] for tid in pick.values()]
+    m = ingest_json(*files, "--name", "sample", "--for", "fit-residual")
+    assert len(m["tests"]) == len(files)
+    for t in m["tests"]:
+        r = ref[t["id"]]
+        assert t["source"]["sha256"] == r["sha256"]
+        assert t["cycle"] == r["cycle"] and t["repetitions"] == 1
+        assert t["declared"] == {"cycle": r["cycle"], "split": r["split"]}
+        assert t["distance_km"] == pytest.approx(r["distance_km"], abs=0.01)
+        assert t["start"]["coolant_temp_c"] == pytest.approx(r["coolant_start_c"], abs=1.0)
+        # the synth figure is the true fuel; the log's fuel channel went through the fuel-meter model
+        # (lag, noise, wall film), so the two agree only to within a couple of percent
+        assert t["fuel_l_per_100km"] == pytest.approx(r["fuel_l_per_100km"], rel=0.02)
+        assert not [w for w in t["warnings"] if w["check"] in ("range", "nan", "gap")]
