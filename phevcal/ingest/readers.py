@@ -142,7 +142,7 @@ def _read_text(path: Path, fmt: str) -> RawLog:
 
     first = _check_text(path)
     delim = max([",", ";", "\t"], key=first.count)
-    headers = next(csv.reader(io.StringIO(first), delimiter=delim))
+    headers = next(csv.reader(io.StringIO(first.lstrip("\ufeff")), delimiter=delim))
     names, units = [], {}
     for h in headers:
         n, u = split_unit(h)

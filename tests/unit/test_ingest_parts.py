@@ -319,3 +319,10 @@ def test_fuel_density_changes_grams_not_litres(home):
     assert b["fuel_l"] == pytest.approx(a["fuel_l"])  # the log measured volume: litres do not depend on it
     with pytest.raises(PhevcalError, match="not a liquid fuel density"):
         ingest([UDDS_D3], "c", fuel_density_gpl=0.745)
+
+
+def test_csv_with_byte_order_mark(tmp_path):
+    p = tmp_path / "bom.csv"
+    p.write_bytes("\ufefftime_s,veh_speed_mps\n0,1\n1,2\n".encode("utf-8"))
+    raw = read_log(p)
+    assert list(raw.columns) == ["time_s", "veh_speed_mps"] and raw.time == "time_s"
