@@ -238,6 +238,7 @@ def run_loop(plant, t, v, a, rem, transport, codec: Codec, *, preview=(0, 1.0), 
     vfx = preview_windows(v, n_prev, w)
     demand = plant.demand_kw(v, a)
     plant.prepare(v, a)
+    plant.warm_up(v, a)  # JIT-compiled kernels compile now, not in the first real-time slot
     plant.reset()
     soc, coolant = plant.soc0, plant.coolant0
     prev = {"eng_power_kw": 0.0, "eng_on": False, "mode": 0}
@@ -253,8 +254,12 @@ def run_loop(plant, t, v, a, rem, transport, codec: Codec, *, preview=(0, 1.0), 
     t0 = time.perf_counter()
     for k in range(n):
         slot_start = t0 + k * period if realtime else time.perf_counter()
-        if realtime and time.perf_counter() > slot_start + period:
+        if realtime and time.perf_counter() > slot_start + 0.5 * period:
+            # the plant itself fell behind its schedule (not the controller's fault): count it and
+            # let the schedule slip, so the controller still gets its full deadline for this step
             overruns += 1
+            t0 = time.perf_counter() - k * period
+            slot_start = t0 + k * period
         state = {"speed_mps": v[k], "accel_mps2": a[k], "demand_power_kw": demand[k],
                  "eng_power_kw": prev["eng_power_kw"], "soc_frac": soc, "coolant_temp_c": coolant,
                  "remaining_distance_m": rem[k], "eng_on": prev["eng_on"], "mode": prev["mode"]}

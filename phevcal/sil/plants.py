@@ -91,6 +91,15 @@ class SilPlant:
                                                soc_nominal_frac=self.soc0, dt_s=self.dt_s)
         return self.cc
 
+    def warm_up(self, speed_mps, accel_mps2, n: int = 3):
+        """Step a scratch copy of the plant a few times (compiles any JIT kernels before timing starts)."""
+        scratch = self.handle.make(self.dt_s)
+        scratch.reset(soc_frac=self.soc0, coolant_temp_c=self.coolant0, ambient_temp_c=self.ambient)
+        for k in range(min(n, len(speed_mps))):
+            scratch.step(speed_mps[k], accel_mps2[k], 0.0, None)
+        if self.cc is not None:
+            self.cc.split(0, self.soc0, 1.0)
+
     def reset(self):
         self.plant.reset(soc_frac=self.soc0, coolant_temp_c=self.coolant0, ambient_temp_c=self.ambient)
         return self
