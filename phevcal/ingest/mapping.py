@@ -139,10 +139,16 @@ def apply_mapping(raw: RawLog, mapping: Mapping, *, fuel_density_gpl: float) -> 
     by_target: dict[str, tuple[str, str | None]] = {}
     used: set[str] = set()
     notes = list(raw.notes)
+    # INCA/MDF labels carry a device suffix ("nmot_w\\ETKC:1"): a mapping may name them without it
+    short = {}
+    for n in raw.columns:
+        if "\\" in n:
+            short.setdefault(n.split("\\", 1)[0], n)
     for r in mapping.rules:
-        if r.source in raw.columns and r.target not in by_target and r.source not in used:
-            by_target[r.target] = (r.source, r.unit)
-            used.add(r.source)
+        src = r.source if r.source in raw.columns else short.get(r.source)
+        if src is not None and r.target not in by_target and src not in used:
+            by_target[r.target] = (src, r.unit)
+            used.add(src)
     if mapping.passthrough_canonical:
         for n in raw.columns:
             if n in CHANNELS and n not in used:

@@ -290,6 +290,7 @@ def _read_mdf(path: Path, fmt: str) -> RawLog:
                 meta["header_comment"] = json.loads(txt)
             except ValueError:
                 meta["header_comment"] = str(txt)[:2000]
+    dupes: set[str] = set()
     try:
         signals = {}
         for gi, grp in enumerate(mdf.groups):
@@ -299,7 +300,8 @@ def _read_mdf(path: Path, fmt: str) -> RawLog:
                     continue
                 name = ch.name
                 if name in signals:
-                    continue  # the same label in two groups: first one wins (noted below)
+                    dupes.add(name)
+                    continue  # the same label in two groups: the first one is used (noted below)
                 try:
                     sig = mdf.get(group=gi, index=ci, raw=False)
                 except Exception as e:
@@ -338,6 +340,9 @@ def _read_mdf(path: Path, fmt: str) -> RawLog:
         else:
             cols[name] = np.interp(tb, ts, vals, left=np.nan, right=np.nan) if len(ts) > 1 else np.full(len(tb), np.nan)
         units[name] = unit
+    if dupes:
+        notes.append(f"{len(dupes)} channel name(s) recorded in several groups, the first group's used: "
+                     f"{sorted(dupes)[:10]}")
     if len(distinct) > 1:
         notes.append(f"channels recorded at {len(distinct)} rates ({distinct[0]:g}..{distinct[-1]:g} Hz) were "
                      f"interpolated linearly onto the time base of '{base_name}' ({rates[base_name]:g} Hz)")

@@ -326,3 +326,27 @@ def test_csv_with_byte_order_mark(tmp_path):
     p.write_bytes("\ufefftime_s,veh_speed_mps\n0,1\n1,2\n".encode("utf-8"))
     raw = read_log(p)
     assert list(raw.columns) == ["time_s", "veh_speed_mps"] and raw.time == "time_s"
+
+
+def test_mdf_inca_labels_and_backwards_time(tmp_path):
+    from asammdf import MDF, Signal
+
+    t = np.arange(0, 20, 0.1)
+    m = MDF(version="4.10")
+    m.append([Signal(np.full(t.size, 36.0), t, name="VehSpd\\ETKC:1", unit="km/h")])
+    m.save(str(tmp_path / "inca.mf4"), overwrite=True)
+    m.close()
+    mp = tmp_path / "m.toml"
+    mp.write_text('[channels]\nVehSpd = "veh_speed_mps"\n')
+    mapped = apply_mapping(read_log(tmp_path / "inca.mf4"), layered(load_mapping(mp), "mdf"), fuel_density_gpl=745.0)
+    assert mapped.source_names["veh_speed_mps"] == "VehSpd\\ETKC:1"
+    assert np.allclose(mapped.columns["veh_speed_mps"], 10.0)
+    tb = t.copy()
+    tb[100] = tb[98]  # time goes back inside the channel group
+    m = MDF(version="4.10")
+    m.append([Signal(np.ones(t.size), tb, name="VehSpd", unit="km/h")])
+    m.save(str(tmp_path / "back.mf4"), overwrite=True)
+    m.close()
+    with pytest.raises(PhevcalError, match="time goes backwards") as e:
+        read_log(tmp_path / "back.mf4")
+    assert e.value.channel == "VehSpd" and "rows 99-100" in str(e.value)
