@@ -71,13 +71,13 @@ def make(out_dir: Path, only: list[str] | None = None, overwrite: bool = False) 
     planted = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(planted)
 
-    from phevcal.synth.drive import Test, drive_batch
+    from phevcal.synth.drive import DynoTest, drive_batch
     from phevcal.synth.plugins import load_effect
 
     out_dir.mkdir(parents=True, exist_ok=True)
     effects = [load_effect(getattr(planted, name), kw) for name, kw in EFFECTS]
     chosen = [row for row in TESTS if not only or row[0] in only]
-    batch = [Test(cycle, seed=seed, cold_start=cold, ambient_temp_c=amb, soc_frac=soc, effects=effects)
+    batch = [DynoTest(cycle, seed=seed, cold_start=cold, ambient_temp_c=amb, soc_frac=soc, effects=effects)
              for tid, cycle, cold, amb, soc, split, seed in chosen]
     t0 = time.perf_counter()
     # one true unit, all tests stepped together (a batched plant)

@@ -49,7 +49,7 @@ def _load_vehicle(vehicle):
 
 
 @dataclass
-class Test:
+class DynoTest:
     """One drive of a batch: its cycle, start conditions, noise seed and undeclared effects."""
 
     cycle: object
@@ -61,7 +61,7 @@ class Test:
     effects: list = field(default_factory=list)   # NamedEffect (already loaded)
 
 
-def _start(t: Test):
+def _start(t: DynoTest):
     if not -40.0 <= float(t.ambient_temp_c) <= 50.0:
         raise PhevcalError(f"ambient temperature {t.ambient_temp_c} degC out of range", channel="--ambient-temp-c",
                            fix="give a test-cell temperature between -40 and 50 degC")
@@ -126,15 +126,15 @@ def drive(cycle, *, effects=(), effect_args=None, seed: int = 0, truth_seed: int
         user = [load_effect(e, k) for e, k in zip(effects, effect_args)]
     else:
         user = load_effects(effects, effect_args)
-    test = Test(cycle, seed, cold_start, coolant_temp_c, ambient_temp_c, soc_frac, user)
-    tests = [test, Test(cycle, seed, cold_start, coolant_temp_c, ambient_temp_c, soc_frac, [])] if baseline else [test]
+    test = DynoTest(cycle, seed, cold_start, coolant_temp_c, ambient_temp_c, soc_frac, user)
+    tests = [test, DynoTest(cycle, seed, cold_start, coolant_temp_c, ambient_temp_c, soc_frac, [])] if baseline else [test]
     res = drive_batch(tests, truth_seed=seed if truth_seed is None else truth_seed, vehicle=vehicle, truth=truth,
                       sensors=sensors, controller_params=controller_params, soc_target_frac=soc_target_frac,
                       dt_s=dt_s, progress=progress)
     return (res[0], res[1]) if baseline else res[0]
 
 
-def drive_batch(tests: list[Test], *, truth_seed: int = 0, vehicle="paper_phev", truth=None, sensors=True,
+def drive_batch(tests: list[DynoTest], *, truth_seed: int = 0, vehicle="paper_phev", truth=None, sensors=True,
                 controller_params=None, soc_target_frac: float | None = None, dt_s: float = LOG_DT_S,
                 progress=None) -> list[SynthResult]:
     """Drive several tests of ONE true unit at once (a batched plant); one result per test."""
