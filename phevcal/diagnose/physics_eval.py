@@ -28,14 +28,14 @@ import numpy as np
 import pandas as pd
 
 from phevcal.diagnose.library import event_clocks
-from phevcal.diagnose.residuals import TargetData
+from phevcal.diagnose.residuals import TargetData, smooth
 from phevcal.errors import PhevcalError
 from phevcal.units import RADPS_PER_RPM
 
 ENG_ON_RPM = 300.0        # engine counted as running above this speed (idle is ~800-1000 rpm)
 FUEL_ON_GPS = 0.05        # without an engine-speed channel: running while fuel flows above this
 HELDOUT_CYCLES = ("wltc", "wltc3b", "wltc_class3b")
-SMOOTH_S = 9.0            # centred moving average of the measured coolant temperature before differencing
+SMOOTH_S = 9.0            # centred moving average of the coolant heat residual (and of every basis)
 
 
 def _to_step(frame: pd.DataFrame, dt_s: float) -> pd.DataFrame:
@@ -215,14 +215,6 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
     return evaluate, info
 
 
-def _smooth(x: np.ndarray, w: int) -> np.ndarray:
-    if w <= 1 or len(x) < w:
-        return x.copy()
-    pad = w // 2
-    xp = np.r_[np.full(pad, x[0]), x, np.full(pad, x[-1])]
-    return np.convolve(xp, np.ones(w) / w, "valid")
-
-
 def _coolant(vehicle, prepared, effects, dt_s, fit, heldout) -> TargetData:
     """Heat-flow residual of the coolant balance, and the free-running temperature error."""
     from phevcal.physics import thermal as th_mod
@@ -231,6 +223,7 @@ def _coolant(vehicle, prepared, effects, dt_s, fit, heldout) -> TargetData:
     th = vehicle.engine.thermal
     lhv = vehicle.engine.mvm.lhv_kj_per_g
     cap = float(th_mod.heat_capacity_kj_per_k(th))
+    w = max(1, int(round(SMOOTH_S / dt_s))) | 1
     frames = {}
     for tid, (logged, sig) in prepared.items():
         meas = logged["coolant_temp_c"].to_numpy(float)
@@ -243,8 +236,11 @@ def _coolant(vehicle, prepared, effects, dt_s, fit, heldout) -> TargetData:
                 e.reset()
         sim = replay(vehicle, logged, dt_s=dt_s, start=start, effects=list(effects))
         g = sig.copy()
-        ts = _smooth(meas, max(1, int(round(SMOOTH_S / dt_s))) | 1)
-        g["coolant_temp_c"] = ts
+        # the log holds the temperature at the end of each step; the step's heat flows act on
+        # the temperature at its start (explicit Euler, as the plant): backward difference.
+        # The heat residual is smoothed afterwards (TargetData.smooth_w), the same for every basis.
+        t0 = np.r_[meas[:1], meas[:-1]]
+        g["coolant_temp_c"] = t0
         on = g["eng_on"].to_numpy() > 0
         # the plant's waste heat comes from the fuel it burns: m^a plus the fuel effects
         # (the replay's fuel_a_gps already holds them); the effect-state fuel is before effects
@@ -254,17 +250,18 @@ def _coolant(vehicle, prepared, effects, dt_s, fit, heldout) -> TargetData:
         fuel_eff = sum((e.series(data, dt_s) for e in effects if e.target == "fuel_rate_gps"), np.zeros(len(g)))
         g["fuel_rate_gps"] = np.maximum(g["fuel_rate_gps"].to_numpy(float) - fuel_eff, 0.0)
         data["fuel_rate_gps"] = g["fuel_rate_gps"].to_numpy(float)
+        data["coolant_temp_c"] = t0
         heat_eff = sum((e.series(data, dt_s) for e in effects if e.target == "coolant_heat_kw"), np.zeros(len(g)))
         p_kw = g["eng_power_kw"].to_numpy(float)
         q_model = cap * np.asarray(th_mod.coolant_temp_dot_c_per_s(
             th, fuel_gps=np.where(on, sim["fuel_a_gps"].to_numpy(float), 0.0), lhv_kj_per_g=lhv,
-            eng_power_kw=np.where(on, p_kw, 0.0), coolant_temp_c=ts, ambient_temp_c=amb, extra_kw=heat_eff), float)
-        q_meas = cap * np.r_[np.diff(ts), 0.0] / dt_s
-        g["residual"] = q_meas - q_model
+            eng_power_kw=np.where(on, p_kw, 0.0), coolant_temp_c=t0, ambient_temp_c=amb, extra_kw=heat_eff), float)
+        q_meas = cap * (meas - t0) / dt_s
+        g["residual"] = smooth(q_meas - q_model, w)
         mask = np.ones(len(g))
-        mask[-1] = 0.0
+        mask[0] = 0.0
         g["mask"] = mask
         g["measured"], g["predicted"] = meas, sim["coolant_dynamic_c"].to_numpy(float)
         frames[tid] = g
     return TargetData("coolant", frames, dt_s, exclude=(), error_unit="°C", fit_tests=list(fit),
-                      heldout_tests=list(heldout), no_rate=("coolant_temp_c",))
+                      heldout_tests=list(heldout), no_rate=("coolant_temp_c",), smooth_w=w)

@@ -45,6 +45,8 @@ class TargetData:
     heldout_tests: list = field(default_factory=list)
     model_outputs: tuple = ()         # the physics' own value of the target among the signals
     no_rate: tuple = ()               # signals whose rate is the target's own measurement (leak)
+    smooth_w: int = 1                 # the residual is a centred moving average over this many steps;
+                                      # every basis is smoothed the same way (see ``smooth``)
 
     def __post_init__(self):
         if self.target not in TARGETS:
@@ -126,3 +128,15 @@ def error_metrics(measured: np.ndarray, predicted: np.ndarray) -> dict:
     return {"mae": float(np.mean(np.abs(e))), "mse": float(np.mean(e ** 2)),
             "mre": float(np.sum(np.abs(e)) / den) if den > 0 else float("nan"), "n": int(e.size)}
 
+
+
+def smooth(x: np.ndarray, w: int) -> np.ndarray:
+    """Centred moving average over ``w`` steps (odd), edges padded with the end values."""
+    x = np.asarray(x, dtype=float)
+    if w <= 1 or len(x) < w:
+        return x.copy() if x.ndim else x
+    pad = w // 2
+    if x.ndim == 1:
+        xp = np.r_[np.full(pad, x[0]), x, np.full(pad, x[-1])]
+        return np.convolve(xp, np.ones(w) / w, "valid")
+    return np.column_stack([smooth(x[:, j], w) for j in range(x.shape[1])])
