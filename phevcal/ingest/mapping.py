@@ -10,6 +10,7 @@ A mapping is a small TOML file (``--mapping``)::
     times = { to = "time_s", unit = "s" }
     velocities = { to = "veh_speed_mps", unit = "km/h" }
     engine_speeds_out = "eng_speed_rpm"          # unit from the file's header / metadata
+    bat_i = { to = "bat_current_a", unit = "A", scale = -1 }   # the source counts charging as positive
 
 The unit of a source channel is, in order: the mapping's ``unit``, the unit the file states
 (``Name[unit]`` header, Parquet ``unit`` metadata, MDF channel unit), and for a canonical
@@ -41,6 +42,7 @@ class ChannelRule:
     source: str
     target: str
     unit: str | None = None
+    scale: float = 1.0  # applied after the unit conversion: -1 flips a sign convention
 
 
 @dataclass
@@ -76,14 +78,19 @@ def load_mapping(spec: str | Path) -> Mapping:
                            fix=f"allowed top-level keys: {sorted(_KEYS)}")
     rules = []
     for src, spec_ in (doc.get("channels") or {}).items():
+        scale = 1.0
         if isinstance(spec_, str):
             tgt, unit = spec_, None
         elif isinstance(spec_, dict):
-            bad = set(spec_) - {"to", "unit"}
+            bad = set(spec_) - {"to", "unit", "scale"}
             if bad or "to" not in spec_:
-                raise PhevcalError(f"channel entry needs 'to' (and optional 'unit'), got keys {sorted(spec_)}",
+                raise PhevcalError(f"channel entry needs 'to' (optional 'unit', 'scale'), got keys {sorted(spec_)}",
                                    file=p, channel=src, fix='write  name = { to = "veh_speed_mps", unit = "km/h" }')
             tgt, unit = spec_["to"], spec_.get("unit")
+            scale = spec_.get("scale", 1.0)
+            if not isinstance(scale, (int, float)) or isinstance(scale, bool) or scale == 0:
+                raise PhevcalError(f"scale = {scale!r} must be a non-zero number", file=p, channel=src,
+                                   fix="use scale = -1 to flip a sign convention (e.g. battery current)")
         else:
             raise PhevcalError("channel entry must be a canonical name or a table", file=p, channel=src,
                                fix='write  name = "veh_speed_mps"  or  name = { to = "...", unit = "..." }')
@@ -95,7 +102,7 @@ def load_mapping(spec: str | Path) -> Mapping:
                 U.conversion(unit, CHANNELS[tgt].unit)
             except PhevcalError as e:
                 raise PhevcalError(e.message, file=p, channel=src, fix=e.fix) from None
-        rules.append(ChannelRule(src, tgt, unit))
+        rules.append(ChannelRule(src, tgt, unit, float(scale)))
     dens = doc.get("fuel_density_gpl")
     if dens is not None and not (isinstance(dens, (int, float)) and 500 <= dens <= 1000):
         raise PhevcalError(f"fuel_density_gpl = {dens!r} is not a liquid fuel density in g/L", file=p,
@@ -136,7 +143,7 @@ class Mapped:
 
 def apply_mapping(raw: RawLog, mapping: Mapping, *, fuel_density_gpl: float) -> Mapped:
     """Rename and convert ``raw``'s channels. Raises PhevcalError for an unknown unit or a clash."""
-    by_target: dict[str, tuple[str, str | None]] = {}
+    by_target: dict[str, tuple[str, str | None, float]] = {}
     used: set[str] = set()
     notes = list(raw.notes)
     # INCA/MDF labels carry a device suffix ("nmot_w\\ETKC:1"): a mapping may name them without it
@@ -147,7 +154,7 @@ def apply_mapping(raw: RawLog, mapping: Mapping, *, fuel_density_gpl: float) -> 
     for r in mapping.rules:
         src = r.source if r.source in raw.columns else short.get(r.source)
         if src is not None and r.target not in by_target and src not in used:
-            by_target[r.target] = (src, r.unit)
+            by_target[r.target] = (src, r.unit, r.scale)
             used.add(src)
     if mapping.passthrough_canonical:
         for n in raw.columns:
@@ -156,7 +163,7 @@ def apply_mapping(raw: RawLog, mapping: Mapping, *, fuel_density_gpl: float) -> 
                     raise PhevcalError(f"both '{by_target[n][0]}' (mapped) and '{n}' (canonical name) would "
                                        f"become '{n}'", file=raw.path, channel=n,
                                        fix="drop one of them from the file or from the mapping")
-                by_target[n] = (n, None)
+                by_target[n] = (n, None, 1.0)
                 used.add(n)
     # the time channel
     if "time_s" not in by_target:
@@ -165,10 +172,10 @@ def apply_mapping(raw: RawLog, mapping: Mapping, *, fuel_density_gpl: float) -> 
             raise PhevcalError(f"no time channel (looked for {mapping.time or 'time_s/time/t'}; the file has "
                                f"{list(raw.columns)[:8]})", file=raw.path, channel="time_s",
                                fix="name the time column in a --mapping file: time = \"<column>\"")
-        by_target["time_s"] = (tsrc, None)
+        by_target["time_s"] = (tsrc, None, 1.0)
         used.add(tsrc)
     cols, src_names, src_units = {}, {}, {}
-    for tgt, (src, unit_override) in by_target.items():
+    for tgt, (src, unit_override, extra_scale) in by_target.items():
         unit = unit_override if unit_override is not None else raw.units.get(src)
         canon_unit = CHANNELS[tgt].unit
         if unit is None:
@@ -184,6 +191,8 @@ def apply_mapping(raw: RawLog, mapping: Mapping, *, fuel_density_gpl: float) -> 
             raise PhevcalError(e.message, file=raw.path, channel=src, fix=e.fix) from None
         v = raw.columns[src]
         cols[tgt] = v if (scale == 1 and offset == 0) else v * scale + offset
+        if extra_scale != 1.0:
+            cols[tgt] = cols[tgt] * extra_scale
         src_names[tgt] = src
         src_units[tgt] = unit
     unmapped = [n for n in raw.columns if n not in used]

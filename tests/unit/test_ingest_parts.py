@@ -350,3 +350,15 @@ def test_mdf_inca_labels_and_backwards_time(tmp_path):
     with pytest.raises(PhevcalError, match="time goes backwards") as e:
         read_log(tmp_path / "back.mf4")
     assert e.value.channel == "VehSpd" and "rows 99-100" in str(e.value)
+
+
+def test_mapping_scale_flips_sign(tmp_path):
+    csv = tmp_path / "log.csv"
+    csv.write_text("time_s,ibat[A],spd[km/h]\n0,10,36\n1,-5,36\n")
+    mp = tmp_path / "m.toml"
+    mp.write_text('[channels]\nibat = { to = "bat_current_a", scale = -1 }\nspd = "veh_speed_mps"\n')
+    m = apply_mapping(read_log(csv), layered(load_mapping(mp), "csv"), fuel_density_gpl=745.0)
+    assert m.columns["bat_current_a"].tolist() == [-10.0, 5.0]
+    mp.write_text('[channels]\nibat = { to = "bat_current_a", scale = 0 }\n')
+    with pytest.raises(PhevcalError, match="non-zero"):
+        load_mapping(mp)
