@@ -101,12 +101,22 @@ def _track(doc, run_dir):
         from phevcal.tracking import Store
 
         st = Store()
+        lat = doc["latency"]
+        off = (doc["reference"].get("offline") or {}).get("difference") or {}
+        rel = off.get("corrected_fuel_rel", off.get("fuel_rel"))
+
+        def ms(x):
+            return None if x is None else 1e3 * x
+
         st.record_run("sil", params=doc["config"], argv=sys.argv,
                       metrics={"fuel_g": doc["result"]["fuel_g"], "soc_final_frac": doc["result"]["soc_final_frac"],
+                               "corrected_fuel_l_per_100km": doc["result"].get("corrected_fuel_l_per_100km"),
                                "deadline_misses": doc["deadline_misses"], "fallback_steps": doc["fallback_steps"],
-                               "latency_median_s": doc["latency"]["median_s"], "latency_p99_s": doc["latency"]["p99_s"],
-                               "latency_max_s": doc["latency"]["max_s"]},
-                      artifacts=[("sil", run_dir, sha256_file(Path(run_dir) / "result.json"))])
+                               "latency_median_ms": ms(lat["median_s"]), "latency_p99_ms": ms(lat["p99_s"]),
+                               "latency_max_ms": ms(lat["max_s"]),
+                               "fuel_diff_pct": None if rel is None else 100.0 * rel,
+                               "soc_max_diff_frac": off.get("soc_max_abs")},
+                      artifacts=[("sil", Path(run_dir) / "result.json", sha256_file(Path(run_dir) / "result.json"))])
         st.close()
     except Exception as e:  # noqa: BLE001 - tracking must not fail a finished bench run
         log(f"sil: not recorded in the tracking store ({e})")
