@@ -230,7 +230,8 @@ TH_KEYS = ("exhaust_heat_frac", "radiator_ua_kw_per_k", "thermostat_open_c", "th
            "convection_ua_kw_per_k", "cabin_setpoint_c", "cabin_heater_kw_per_k", "cabin_heater_max_kw",
            "cabin_heater_min_coolant_c", "cabin_heater_full_coolant_c", "oil_heat_capacity_kj_per_k",
            "oil_coolant_ua_kw_per_k", "oil_friction_heat_frac", "oil_ambient_ua_kw_per_k", "intake_heating_frac",
-           "exhaust_temp_idle_c", "exhaust_temp_full_c", "exhaust_temp_tau_s", "egr_cooler_effectiveness")
+           "exhaust_temp_idle_c", "exhaust_temp_full_c", "exhaust_temp_tau_s", "egr_cooler_effectiveness",
+           "exhaust_cooldown_tau_s")
 ECU_KEYS = ("spark_adv_base_deg", "spark_adv_part_load_deg", "spark_cold_retard_deg", "inj_timing_base_deg",
             "inj_timing_per_krpm_deg", "valve_timing_max_deg", "oil_press_idle_kpa", "oil_press_per_krpm_kpa")
 POST_COLS = ("intake_press_kpa", "exhaust_press_kpa", "throttle_air_gps", "egr_flow_gps", "cyl_air_gps",
@@ -263,9 +264,9 @@ if HAVE_NUMBA:
         (L_th, lhv, mu, xi, t_star, t_c0, cd, dia, th0, gam, R, p_amb, v_int, c1, c2, c3, eps, s1, s2, s3, s4, egr_max,
          k_egr, egr_on_c, lam_en, lam_load) = q[0:26]
         (x_exh, ua_rad, t_open, t_full, ua_conv, cab_set, cab_k, cab_max, cab_lo, cab_hi, c_oil, ua_oc, f_oil, ua_oa,
-         f_int, t_idle, t_fullx, tau_exh, egr_eff) = q[26:45]
-        (sa_base, sa_part, sa_cold, inj_base, inj_krpm, vt_max, poil_idle, poil_krpm) = q[45:53]
-        cap, pmax, cap_ah = q[53], q[54], q[55]
+         f_int, t_idle, t_fullx, tau_exh, egr_eff, tau_cool) = q[26:46]
+        (sa_base, sa_part, sa_cold, inj_base, inj_krpm, vt_max, poil_idle, poil_krpm) = q[46:54]
+        cap, pmax, cap_ah = q[54], q[55], q[56]
         a_bore = math.pi / 4.0 * (dia / 1000.0) ** 2
         psi_c = math.sqrt(1.0 - 1.0 / eps)
         for b in range(s_e_a.size):
@@ -346,7 +347,7 @@ if HAVE_NUMBA:
                 t_tgt = t_idle + (t_fullx - t_idle) * xe
             else:
                 t_tgt = ta
-            t_exh = t_tgt + (texh_a[b] - t_tgt) * math.exp(-dt / tau_exh)
+            t_exh = t_tgt + (texh_a[b] - t_tgt) * math.exp(-dt / (tau_exh if on else tau_cool))
             # ECU schedules
             ld = min(t_ind / tmax1, 1.0)
             krpm = s_e / 1000.0

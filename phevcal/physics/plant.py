@@ -325,7 +325,8 @@ class PhysicsPlant:
             to_new = to + dt * ((th.oil_coolant_ua_kw_per_k * (tc - to) + th.oil_friction_heat_frac * waste
                                  - th.oil_ambient_ua_kw_per_k * (to - ta)) / th.oil_heat_capacity_kj_per_k)
             t_exh_tgt = th_mod.exhaust_temp_target_c(th, p_e, em.max_power_kw, eng_on, ta)
-            t_exh = t_exh_tgt + (st.exhaust_temp_c - t_exh_tgt) * np.exp(-dt / th.exhaust_temp_tau_s)
+            t_exh = t_exh_tgt + (st.exhaust_temp_c - t_exh_tgt) * np.exp(
+                -dt / np.where(eng_on, th.exhaust_temp_tau_s, th.exhaust_cooldown_tau_s))
             # --- ECU schedules
             ecu = veh.ecu
             load = np.minimum(t_ind / np.maximum(t_max, 1.0), 1.0)

@@ -95,6 +95,7 @@ class EngineThermal(_M):
     exhaust_temp_idle_c: float = Field(gt=50, lt=1000)
     exhaust_temp_full_c: float = Field(gt=100, lt=1100)
     exhaust_temp_tau_s: float = Field(gt=0)
+    exhaust_cooldown_tau_s: float = Field(gt=0)
     egr_cooler_effectiveness: float = Field(ge=0, le=1)
 
     @model_validator(mode="after")
