@@ -214,3 +214,21 @@ def test_quasi_static_broadcast_and_choice(veh):
     # restricting the modes
     r2 = evaluate_candidates(veh, 25.0, 0.0, 0.0, 0.5, modes=[1])
     assert r2["mode"] == 1
+
+
+def test_quasi_static_kernel_equals_numpy(veh):
+    from phevcal.physics import _kernel
+    if not _kernel.HAVE_NUMBA:
+        pytest.skip("numba not importable here")
+    rng = np.random.default_rng(3)
+    v = rng.uniform(0, 40, (120, 1))
+    a = rng.normal(0, 1, (120, 1))
+    soc = rng.uniform(0.15, 0.9, (120, 1))
+    grid = np.linspace(-60, 90, 31)[None, :]
+    fast = evaluate_candidates(veh, v, a, grid, soc)
+    ref = evaluate_candidates(veh, v, a, grid, soc, backend="numpy")
+    assert set(fast) == set(ref)
+    for k in ref:
+        np.testing.assert_allclose(np.asarray(fast[k], float), np.asarray(ref[k], float), rtol=1e-9, atol=1e-9,
+                                   err_msg=k)
+    assert ref["feasible"].any() and (~ref["feasible"]).any() and len(np.unique(ref["mode"])) == 4
