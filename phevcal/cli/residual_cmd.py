@@ -47,6 +47,8 @@ def command(
     corr_threshold: float = typer.Option(0.9, "--corr-threshold"),
     max_epochs: int = typer.Option(None, "--max-epochs", help="cap on epochs of the networks"),
     svr_max_samples: int = typer.Option(None, "--svr-max-samples", help="SVR training windows (subsample)"),
+    history: str = typer.Option("auto", "--history", help="residual history as input: auto (chosen on validation) | on | off"),
+    recurrent: str = typer.Option("stream", "--recurrent", help="rnn/lstm: stream (stateful, 1 step per plant step) | window (Eq. 15 window of M)"),
     dt_s: float = typer.Option(1.0, "--dt-s", help="plant step the residuals are fitted at"),
     fig_dir: Path = typer.Option(None, "--fig-dir", help="where Fig. 13-15 go (default artifacts/reports/fit-residual/<plant>-<version>)"),
     as_json: bool = JSON_OPT,
@@ -105,9 +107,11 @@ def command(
         if "fuel" not in targets and tgt == "fuel":
             pass
         log(f"{tgt} features: {feats[tgt]}")
+    if recurrent not in ("stream", "window"):
+        raise PhevcalError(f"unknown --recurrent '{recurrent}'", channel="--recurrent", fix="use stream or window")
     hyper = {}
     for f in fams:
-        h = {}
+        h = {"stream": recurrent == "stream"} if f in ("rnn", "lstm") else {}
         if max_epochs is not None and f != "svm":
             h["max_epochs"] = int(max_epochs)
         if svr_max_samples is not None and f == "svm":
@@ -115,7 +119,7 @@ def command(
         hyper[f] = h
     cool_target = float(veh.to_dict()["spec"]["engine"]["mvm"]["coolant_target_c"])
     res = fit_residuals(prepared, families=fams, targets=targets, features=feats, n_history=n_history,
-                        seed=seed, hyper=hyper, coolant_target_c=cool_target, progress=log)
+                        seed=seed, hyper=hyper, coolant_target_c=cool_target, history=history, progress=log)
     # ---- headline figures
     def get(tg, m, mode="free_run", sp="test"):
         return next((r for r in res["comparison"] if (r["target"], r["model"], r["mode"], r["split"]) ==
@@ -133,7 +137,8 @@ def command(
     with Store() as st:
         params = {"dataset": ds.ref, "dataset_hash": ds.hash, "model": fams, "target": targets,
                   "n_history": n_history, "seed": seed, "features": feats, "hyper": res["hyper"],
-                  "dt_s": dt_s, "split": split, "feature_mode": features, **{k: v for k, v in base.items()
+                  "dt_s": dt_s, "split": split, "feature_mode": features, "history": history,
+                  "recurrent": recurrent, **{k: v for k, v in base.items()
                                                                              if k != "calibration"}}
         rid = st.start_run("fit-residual", params, sys.argv)
         try:

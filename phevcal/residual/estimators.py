@@ -424,7 +424,7 @@ class _TorchResidual(_ResidualEstimator):
     # trained on whole tests by truncated back-propagation through time (``tbptt_steps``, the
     # history length the gradient sees), teacher-forced with the measured residual history, and
     # early-stopped on the free-running validation error.
-    def fit_sequences(self, seqs, val_seqs=None):
+    def fit_sequences(self, seqs, val_seqs=None, feed_back=True):
         """seqs: list of (A (T, C) inputs [X(k), Y(k-1)], y (T,), mask (T,) bool)."""
         import torch
         if not seqs:
@@ -463,7 +463,7 @@ class _TorchResidual(_ResidualEstimator):
             net.eval()
             self._np_cache = None
             if val_seqs:
-                vl = self._free_run_mse(val_seqs)
+                vl = self._free_run_mse(val_seqs, feed_back)
                 self.val_curve_.append(vl)
                 if vl < best_loss - 1e-12:
                     best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
@@ -479,7 +479,7 @@ class _TorchResidual(_ResidualEstimator):
         self.n_epochs_ = epoch + 1
         return self
 
-    def _free_run_mse(self, seqs):
+    def _free_run_mse(self, seqs, feed_back=True):
         B, T = len(seqs), max(len(a) for a, _, _ in seqs)
         F = seqs[0][0].shape[1] - 1
         X = np.zeros((T, B, F))
@@ -498,7 +498,7 @@ class _TorchResidual(_ResidualEstimator):
             yh = np.where(G[t], yh, 0.0)
             err += float(np.sum(((yh - Y[t]) ** 2)[G[t]]))
             n += int(G[t].sum())
-            last = yh
+            last = yh if feed_back else 0.0 * yh
         return err / max(n, 1)
 
     def predict_sequence(self, A):

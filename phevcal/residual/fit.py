@@ -13,6 +13,11 @@ dm = m_meas - m^a with ``coolant_temp_c`` = the corrected coolant temperature am
 candidate inputs -- in training and free-running the coolant model's own free-running
 correction (what the plant gives it), in one-step mode the one-step correction.
 
+Residual history (``history``): ``auto`` fits each family with and without the measured residual
+history among its inputs and keeps, for the plant and the free_run rows, the variant with the lower
+free-running validation MAE; the one_step rows (the paper's mode) come from the with-history
+variant. Both validation errors are recorded in ``info``.
+
 Split by whole tests: ``train`` fits, ``validation`` early-stops and chooses the family written
 into the plant (lowest free-running validation MAE), ``test`` is only reported.
 
@@ -40,9 +45,12 @@ UNITS = {"coolant": "degC", "fuel": "g/s"}
 DEFAULT_HYPER = {
     "svm": dict(C=3.0, epsilon=0.05, gamma="scale", max_samples=3000),
     "mlp": dict(hidden_layer_sizes=(64, 32), alpha=1e-4, max_epochs=80, patience=8),
-    "rnn": dict(hidden_size=32, learning_rate=3e-3, max_epochs=40, patience=6),
-    "lstm": dict(hidden_size=32, learning_rate=3e-3, max_epochs=40, patience=6),
+    # streaming (stateful) recurrent nets: one recurrent step per plant step (see estimators.py);
+    # the windowed form of Eq. (15) is stream=False (M recurrent steps per plant step)
+    "rnn": dict(hidden_size=32, learning_rate=3e-3, max_epochs=30, patience=6, stream=True, tbptt_steps=64),
+    "lstm": dict(hidden_size=32, learning_rate=3e-3, max_epochs=30, patience=6, stream=True, tbptt_steps=64),
 }
+HISTORY = ("auto", "on", "off")
 
 
 def _split(tests, name):
@@ -88,8 +96,16 @@ def _records(target, model, mode, split, meas, pred):
 
 def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), features: dict,
                   n_history: int = 10, seed: int = 0, hyper: dict | None = None,
-                  coolant_target_c: float = 90.0, progress=None) -> dict:
-    """Fit every family for every target; return models, comparison records and traces."""
+                  coolant_target_c: float = 90.0, history: str = "auto", progress=None) -> dict:
+    """Fit every family for every target; return models, comparison records and traces.
+
+    ``history``: whether the model sees the residual history (Eq. 15/17). ``on``: yes (the
+    paper); ``off``: features only; ``auto``: fit both and keep, per family and target, the one
+    with the lower free-running validation MAE (a residual history learned teacher-forced can
+    drift when the model runs on its own outputs; validation decides, the test split never does).
+    """
+    if history not in HISTORY:
+        raise PhevcalError(f"unknown --history '{history}'", channel="--history", fix="use auto, on or off")
     families = list(families)
     for f in families:
         if f not in FAMILIES:
@@ -114,7 +130,7 @@ def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), feat
         base = {"dynamic": dyn, "quasi_static": {k: np.full_like(v, coolant_target_c) for k, v in dyn.items()}}
         base["average"] = {k: 0.5 * (dyn[k] + base["quasi_static"][k]) for k in dyn}
         res = _fit_target("coolant", tests, data, meas, dyn, base, families, hyper, features["coolant"],
-                          n_history, seed, say)
+                          n_history, seed, say, history=history)
         recs += res["records"]
         models["coolant"], chosen["coolant"], fit_s["coolant"] = res["models"], res["chosen"], res["fit_s"]
         traces["coolant"], info["coolant"] = res["traces"], res["info"]
@@ -136,16 +152,17 @@ def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), feat
                 "quasi_static": {t["id"]: t["frame"]["fuel_q_gps"].to_numpy(float) for t in tests},
                 "average": m_a}
         res = _fit_target("fuel", tests, data, meas, m_a, base, families, hyper, features["fuel"],
-                          n_history, seed, say, data_one=data_one, gated=True)
+                          n_history, seed, say, data_one=data_one, gated=True, history=history)
         recs += res["records"]
         models["fuel"], chosen["fuel"], fit_s["fuel"] = res["models"], res["chosen"], res["fit_s"]
         traces["fuel"], info["fuel"] = res["traces"], res["info"]
     return {"comparison": recs, "models": models, "chosen": chosen, "fit_s": fit_s, "traces": traces,
-            "info": info, "hyper": hyper, "n_history": n_history, "seed": seed, "features": features}
+            "info": info, "hyper": hyper, "n_history": n_history, "seed": seed, "features": features,
+            "history": history}
 
 
 def _fit_target(target, tests, data, meas, phys, base, families, hyper, feats, M, seed, say,
-                data_one=None, gated=False):
+                data_one=None, gated=False, history="auto"):
     data_one = data_one or data
     split_ids = {s: [t["id"] for t in _split(tests, s)] for s in SPLITS}
     recs = []
@@ -162,20 +179,37 @@ def _fit_target(target, tests, data, meas, phys, base, families, hyper, feats, M
     traces = {"one_step": {}, "free_run": {}, "measured": meas, "physics": phys,
               "baselines": base, "split_ids": split_ids}
     clip = (lambda v: np.maximum(v, 0.0)) if gated else (lambda v: v)
+    all_ids = [t["id"] for t in tests]
+    val_ids = split_ids["validation"]
     for fam in families:
-        say(f"fitting {target} residual: {fam}")
-        rm = ResidualModel(make_estimator(fam, seed=seed, **hyper[fam]), feats, M, target, gated=gated,
-                           unit=UNITS[target])
-        t0 = time.perf_counter()
-        rm.fit([data[i] for i in split_ids["train"]], [data[i] for i in split_ids["validation"]])
-        fit_s[fam] = time.perf_counter() - t0
+        variants = {"auto": [True, False], "on": [True], "off": [False]}[history]
+        tried = {}
+        for use_hist in variants:
+            say(f"fitting {target} residual: {fam} ({'with' if use_hist else 'without'} residual history)")
+            rm = ResidualModel(make_estimator(fam, seed=seed, **hyper[fam]), feats, M, target, gated=gated,
+                               unit=UNITS[target], use_history=use_hist)
+            t0 = time.perf_counter()
+            rm.fit([data[i] for i in split_ids["train"]], [data[i] for i in val_ids])
+            dt = time.perf_counter() - t0
+            fr_val = rm.free_run_many([data[i][0] for i in val_ids], [data[i][2] for i in val_ids] if gated else None)
+            pv = np.concatenate([clip(phys[i] + f) if not gated else
+                                 np.where(data[i][2], clip(phys[i] + f), phys[i]) for i, f in zip(val_ids, fr_val)])
+            v_mae = float(np.mean(np.abs(pv - np.concatenate([meas[i] for i in val_ids]))))
+            if not np.isfinite(v_mae):
+                v_mae = float("inf")
+            tried[use_hist] = (v_mae, rm, dt)
+        use_hist = min(tried, key=lambda k: tried[k][0])
+        _, rm, _ = tried[use_hist]
+        fit_s[fam] = float(sum(v[2] for v in tried.values()))
         models[fam] = rm
+        # one_step rows: the with-history variant when it was fitted (the paper's mode: measured
+        # residual history); free_run rows: the variant chosen for the plant
+        rm_one = tried[True][1] if True in tried else rm
         one, free = {}, {}
-        all_ids = [t["id"] for t in tests]
         fr = rm.free_run_many([data[i][0] for i in all_ids], [data[i][2] for i in all_ids] if gated else None)
         for i, f in zip(all_ids, fr):
             X1, y, g = data_one[i]
-            one[i] = clip(phys[i] + rm.one_step(X1, y, g))
+            one[i] = clip(phys[i] + rm_one.one_step(X1, y, g))
             free[i] = clip(phys[i] + f)
             if gated:
                 one[i] = np.where(g, one[i], phys[i])
@@ -189,6 +223,9 @@ def _fit_target(target, tests, data, meas, phys, base, families, hyper, feats, M
             recs.append(_records(target, fam, "free_run", s, mm, np.concatenate([free[i] for i in ids])))
         est = rm.estimator
         info[fam] = {"fit_s": fit_s[fam], "n_epochs": getattr(est, "n_epochs_", None),
+                     "use_history": bool(use_hist), "streaming": rm.streaming,
+                     "validation_free_run_mae_by_history": {("on" if k else "off"): tried[k][0] for k in tried},
+                     "fit_s_chosen": tried[use_hist][2],
                      "n_train_samples": getattr(est, "n_train_samples_", None),
                      "n_available_samples": getattr(est, "n_available_samples_", None)}
     val = {r["model"]: r["mae"] for r in recs if r["split"] == "validation" and r["mode"] == "free_run"

@@ -23,7 +23,8 @@ from phevcal.residual.windows import HistoryBuffer, window_inputs
 
 class ResidualModel:
     def __init__(self, estimator, features: list[str], n_history: int, target: str,
-                 gated: bool = False, unit: str = ""):
+                 gated: bool = False, unit: str = "", use_history: bool = True):
+        self.use_history = bool(use_history)
         self.estimator = estimator
         self.features = list(features)
         self.n_history = int(n_history)
@@ -36,8 +37,7 @@ class ResidualModel:
         """tests: list of (X (T,F), y (T,), gate (T,) bool or None) -> windows, y."""
         Ws, ys = [], []
         for X, y, gate in tests:
-            W = window_inputs(X, np.where(gate, y, 0.0) if (self.gated and gate is not None) else y,
-                              self.n_history)
+            W = window_inputs(X, self._hist(y, gate), self.n_history)
             if self.gated and gate is not None:
                 W, yy = W[gate], y[gate]
             else:
@@ -48,6 +48,13 @@ class ResidualModel:
             return np.zeros((0, self.n_history, len(self.features) + 1)), np.zeros(0)
         return np.concatenate(Ws), np.concatenate(ys)
 
+    def _hist(self, y, gate):
+        """The residual the model sees as history: measured (gated off -> 0), or none at all."""
+        y = np.asarray(y, float)
+        if not self.use_history:
+            return np.zeros_like(y)
+        return np.where(gate, y, 0.0) if (self.gated and gate is not None) else y
+
     @property
     def streaming(self) -> bool:
         return bool(getattr(self.estimator, "stream", False))
@@ -57,14 +64,14 @@ class ResidualModel:
         for X, y, gate in tests or []:
             X = np.asarray(X, float)
             g = np.ones(len(y), bool) if (gate is None or not self.gated) else np.asarray(gate, bool)
-            ysrc = np.where(g, y, 0.0)
+            ysrc = self._hist(y, g)
             yprev = np.r_[0.0, ysrc[:-1]]
             out.append((np.concatenate([X, yprev[:, None]], axis=1), np.asarray(y, float), g))
         return out
 
     def fit(self, train_tests, val_tests=None):
         if self.streaming:
-            self.estimator.fit_sequences(self._seqs(train_tests), self._seqs(val_tests))
+            self.estimator.fit_sequences(self._seqs(train_tests), self._seqs(val_tests), feed_back=self.use_history)
             return self
         W, y = self._windows(train_tests)
         Wv, yv = self._windows(val_tests) if val_tests else (None, None)
@@ -74,7 +81,7 @@ class ResidualModel:
     # -- prediction ----------------------------------------------------------------------
     def one_step(self, X, y, gate=None) -> np.ndarray:
         """Residual prediction with the measured residual history (the paper's mode)."""
-        ysrc = np.where(gate, y, 0.0) if (self.gated and gate is not None) else y
+        ysrc = self._hist(y, gate)
         if self.streaming:
             A = self._seqs([(X, y, gate)])[0][0]
             out = self.estimator.predict_sequence(A)
@@ -121,7 +128,7 @@ class ResidualModel:
     def spec(self) -> dict:
         return {"target": self.target, "family": self.estimator.family, "features": self.features,
                 "n_history": self.n_history, "gated": self.gated, "unit": self.unit,
-                "streaming": self.streaming}
+                "streaming": self.streaming, "use_history": self.use_history}
 
     def save(self, directory) -> list[str]:
         d = Path(directory)
@@ -136,7 +143,7 @@ class ResidualModel:
         spec = json.loads((d / "spec.json").read_text())
         est = load_estimator(d)
         return cls(est, spec["features"], spec["n_history"], spec["target"], spec.get("gated", False),
-                   spec.get("unit", ""))
+                   spec.get("unit", ""), spec.get("use_history", True))
 
 
 class ResidualStepper:
@@ -163,8 +170,9 @@ class ResidualStepper:
             y = self.model.estimator._predict_fast(self.buf.push(x))
         if self.model.gated and gate is not None:
             y = np.where(np.asarray(gate, bool).reshape(-1), y, 0.0)
+        seen = y if self.model.use_history else np.zeros_like(y)
         if self.stream:
-            self.last = y.copy()
+            self.last = seen.copy()
         else:
-            self.buf.record(y)
+            self.buf.record(seen)
         return y
