@@ -122,6 +122,10 @@ def tune_aecms(handle, cycle_name, *, soc0_frac, soc_target_frac, dt_s=1.0, n_la
 def _record(strategy, cycle, seed, trace, *, dt_s, distance_km, sc, extra=None):
     r = {"strategy": strategy, "cycle": cycle, "seed": seed}
     r.update(M.score_trace(trace, dt_s=dt_s, distance_km=distance_km, sc=sc))
+    soc = np.asarray(trace["soc_frac"], float)
+    hit = np.flatnonzero(soc <= sc.soc_ref_frac + 0.005)
+    if hit.size and soc[0] > sc.soc_ref_frac + 0.005:
+        r["_cd_index"] = int(hit[0])
     if extra:
         r.update(extra)
     return r
@@ -264,9 +268,42 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
                     rec["fuel_change_pct"] = 100.0 * (rec["fuel_l"] - base["fuel_l"]) / base["fuel_l"] \
                         if base["fuel_l"] > 0 else None
                     results.append(rec)
+    if soc0_frac > soc_target_frac + 0.005:
+        # charge-depleting start: SAE J2841-style utility-factor weighting with a charge-sustaining run of
+        # the same strategy from the target SOC (fuel corrected to the target) -- see _uf_weight
+        log("charge-depleting start: charge-sustaining runs from the target SOC for the UF-weighted figure")
+        cs = evaluate(handle, cycle_name, strategies, soc0_frac=soc_target_frac, soc_target_frac=soc_target_frac,
+                      coolant0_c=coolant0_c, ambient_c=ambient_c, dt_s=dt_s, agents=agents, lam_ecms=lam_ecms,
+                      aecms_params=aecms_params, train_cycle=train_cycle, dp_soc_step_frac=dp_soc_step_frac,
+                      dp_controls=dp_controls, dp_soc_band_frac=dp_soc_band_frac, log=log)
+        cum_km = np.cumsum(v) * dt_s / 1000.0
+        for r in results:
+            if "_cd_index" in r:
+                r["_cd_distance_km"] = float(cum_km[min(r["_cd_index"], cum_km.size - 1)])
+        _uf_weight(results, cs["results"], dist_km, soc_target_frac)
+        meta["uf_weighting"] = ("UF = SAE J2841 fleet UF at the charge-depleting distance (distance driven until SOC "
+                                "first reaches target + 0.5 %, else the whole cycle); uf_weighted_l_per_100km = "
+                                "UF * fuel_l_per_100km(CD run, uncorrected) + (1 - UF) * corrected_fuel_l_per_100km("
+                                "CS run from the target SOC)")
+    for r in results:
+        r.pop("_cd_distance_km", None)
+        r.pop("_cd_index", None)
     M.savings_vs(results, "rb")
     _ratio_to_dp(results)
     return {"results": results, "summary": summarise(results), "meta": meta}
+
+
+def _uf_weight(cd_results, cs_results, dist_km, soc_target_frac):
+    cs = {(r["strategy"], r["seed"]): r for r in cs_results if r.get("disturbance_pct") is None}
+    for r in cd_results:
+        c = cs.get((r["strategy"], r["seed"]))
+        if c is None or r.get("disturbance_pct") is not None:
+            continue
+        d_cd = r.get("_cd_distance_km", dist_km)
+        uf = M.utility_factor(d_cd)
+        r["cd_distance_km"] = d_cd
+        r["utility_factor"] = uf
+        r["uf_weighted_l_per_100km"] = uf * r["fuel_l_per_100km"] + (1 - uf) * c["corrected_fuel_l_per_100km"]
 
 
 def _ratio_to_dp(results):
