@@ -36,6 +36,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from phevcal.errors import PhevcalError
+from phevcal.physics import _kernel
 from phevcal.physics import engine_mvm as mvm_mod
 from phevcal.physics import thermal as th_mod
 from phevcal.physics.effects import EffectSet
@@ -128,10 +129,8 @@ class PhysicsPlant:
             raise PhevcalError(f"unknown backend '{backend}'", channel="backend", fix="use auto, numba or numpy")
         self.backend = "numpy"
         if backend in ("auto", "numba"):
-            from phevcal.physics import _kernel
             if _kernel.HAVE_NUMBA:
                 self.backend = "numba"
-                self._kern = _kernel
                 self._tabs = _kernel.pack(veh)
                 self._kout = (np.zeros((self.B, 13)), np.zeros((self.B, 6), bool), np.zeros(self.B, np.int64))
                 self._ptabs = _kernel.pack_post(veh)
@@ -203,7 +202,7 @@ class PhysicsPlant:
             eta = veh.driveline.gear_efficiency_frac
             t_sh = np.where(t_w > 0, t_w / eta, t_w * eta)
             of, ob, oi = self._kout
-            self._kern.solve_modes(ww, t_sh, p_req, st.soc_frac, np.full(B, -1, np.int64) if req is None else req,
+            _kernel.solve_modes(ww, t_sh, p_req, st.soc_frac, np.full(B, -1, np.int64) if req is None else req,
                                    *self._tabs, of, ob, oi)
             k = oi.copy()
             op = {name: of[:, i].copy() for i, name in enumerate(_KERNEL_COLS)}
@@ -271,7 +270,7 @@ class PhysicsPlant:
                 lossv = np.broadcast_to(np.asarray(loss, float), (B,)).astype(float)
                 fe = np.broadcast_to(np.asarray(eff["fuel_rate_gps"], float), (B,)).astype(float)
                 qe = np.broadcast_to(np.asarray(eff["coolant_heat_kw"], float), (B,)).astype(float)
-            self._kern.post_step(dt, s_e, t_e, p_e, np.asarray(p_bat, float), fuel_q, eng_on, lossv, fe, qe,
+            _kernel.post_step(dt, s_e, t_e, p_e, np.asarray(p_bat, float), fuel_q, eng_on, lossv, fe, qe,
                                  st.soc_frac, st.coolant_temp_c, st.oil_temp_c, st.ambient_temp_c, st.exhaust_temp_c,
                                  st.intake_press_kpa, *self._ptabs, o)
             c = self._pcol

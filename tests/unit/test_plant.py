@@ -236,3 +236,7 @@ def test_bad_inputs_and_state_restore(veh):
     p.state = snap
     b = p.step(14.0, 0.2, -8.0)
     assert a == b
+    # a plant pickles (e.g. for subprocess environments) and carries on identically
+    import pickle
+    q = pickle.loads(pickle.dumps(p))
+    assert q.step(9.0, -0.3, 2.0) == p.step(9.0, -0.3, 2.0)
