@@ -31,6 +31,8 @@ def load_truth_config(truth=None) -> tuple[dict, str]:
     """Return (config dict, source) for ``truth``: None/'default', 'nominal', a path or a dict."""
     if truth is None or truth == "default":
         path = TRUTH_FILE
+        with open(path, "rb") as f:
+            return tomllib.load(f), "default (phevcal/synth/truth.toml)"
     elif truth == "nominal":
         return {"deviations": {}, "structure": {}, "clip_sd": 2.5}, "nominal"
     elif isinstance(truth, dict):

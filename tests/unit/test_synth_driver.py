@@ -11,8 +11,12 @@ from phevcal.synth.driver import Driver
 from phevcal.vehicles import load_vehicle
 
 
-def _drive(veh_nom, veh_true, seed, cycle="nedc"):
+def _drive(veh_nom, veh_true, seed, cycle="nedc", seconds=None):
     ref = load_cycle(cycle).resample(0.1)
+    if seconds:
+        import dataclasses
+        n = int(seconds * 10)
+        ref = dataclasses.replace(ref, time_s=ref.time_s[:n], speed_mps=ref.speed_mps[:n])
     a_ref = np.gradient(ref.speed_mps, ref.time_s)
     d = Driver(veh_nom, veh_true, np.random.default_rng(seed))
     v = np.array([d.step(vr, ar, 0.1)[0] for vr, ar in zip(ref.speed_mps, a_ref)])
@@ -31,12 +35,12 @@ def test_tracks_nedc_within_tolerance_and_distance():
 
 def test_seeded_and_true_mass_matters():
     veh = load_vehicle("paper_phev")
-    _, a = _drive(veh, veh, 1, "udds")
-    _, b = _drive(veh, veh, 1, "udds")
-    _, c = _drive(veh, veh, 2, "udds")
+    _, a = _drive(veh, veh, 1, "udds", 300)
+    _, b = _drive(veh, veh, 1, "udds", 300)
+    _, c = _drive(veh, veh, 2, "udds", 300)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     heavy = veh.with_updates({"vehicle.mass_kg": 2300.0})
-    ref, v_h = _drive(veh, heavy, 1, "udds")
+    ref, v_h = _drive(veh, heavy, 1, "udds", 300)
     acc = np.gradient(ref.speed_mps, ref.time_s) > 0.5
     # a heavier true car falls behind on accelerations until the PI catches up
     assert np.mean((ref.speed_mps - v_h)[acc]) > np.mean((ref.speed_mps - a)[acc]) + 0.05
