@@ -113,7 +113,8 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
         doil = float(th_mod.oil_temp_dot_c_per_s(th, oil_temp_c=t_oil, coolant_temp_c=t_c, ambient_temp_c=amb[k],
                                                  waste_kw=waste))
         t_exh_tgt = float(th_mod.exhaust_temp_target_c(th, p_kw[k], eng.max_power_kw, bool(on[k]), amb[k]))
-        t_exh = t_exh_tgt + (t_exh - t_exh_tgt) * math.exp(-dt_s / th.exhaust_temp_tau_s)
+        tau_exh = th.exhaust_temp_tau_s if on[k] else getattr(th, "exhaust_cooldown_tau_s", th.exhaust_temp_tau_s)
+        t_exh = t_exh_tgt + (t_exh - t_exh_tgt) * math.exp(-dt_s / tau_exh)
         cols["egr_temp_c"][k] = float(th_mod.egr_temp_c(th, t_exh, t_c)) if on[k] else float(amb[k])
         cols["exhaust_temp_c"][k] = t_exh
         t_c += dt_s * float(q["q_net_kw"]) / th_mod.heat_capacity_kj_per_k(th)
