@@ -378,9 +378,12 @@ class PhysicsPlant:
             "t_since_engine_start_s": t_start, "t_since_engine_stop_s": t_stop, "t_since_mode_change_s": t_mode,
         }
         if self.batch is None:  # plain Python scalars (float; int for mode; bool for flags)
-            nd = np.ndarray
-            return {kk: (vv[0].item() if vv.__class__ is nd else (vv.item() if hasattr(vv, "item") else vv))
-                    for kk, vv in out.items()}
+            fk = [kk for kk in out if kk not in _NON_FLOAT]
+            res = dict(zip(fk, np.concatenate([np.ravel(out[kk]) for kk in fk]).astype(float).tolist()))
+            res["mode"] = int(mode[0])
+            for kk in _NON_FLOAT[1:]:
+                res[kk] = bool(np.ravel(out[kk])[0])
+            return {kk: res[kk] for kk in out}
         return out
 
     # helpers ------------------------------------------------------------------
