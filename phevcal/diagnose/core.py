@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phevcal.diagnose.residuals import TARGETS, TargetData, error_metrics, smooth, structure
-from phevcal.diagnose.search import SearchConfig, _get, _param_paths, _bounds_for, fit_terms, profile_ci, search
+from phevcal.diagnose.search import SearchConfig, _get, _param_paths, complexity, fit_terms, profile_ci, search
 from phevcal.diagnose.statement import coef_unit, name_for, statement_for
 from phevcal.physics.declared import DeclaredEffect, Term
 
@@ -31,6 +31,7 @@ class DiagnoseConfig:
     search: SearchConfig = field(default_factory=SearchConfig)
     max_effects: int = 6
     targets: tuple = ("fuel", "coolant", "electrical")
+    swap_passes: int = 2
 
 
 def _with_residual(td: TargetData, extra: list[DeclaredEffect]) -> TargetData:
@@ -98,27 +99,106 @@ def _errors(tds: dict, stage: str) -> list[dict]:
     return out
 
 
+def _fit_target(target: str, items: list[dict], td0: TargetData, cfg: DiagnoseConfig, n_fit: int):
+    """Joint fit of a target's terms on ``td0`` (its residual before any of them); effects or None
+    when the last term's coefficient interval includes zero."""
+    ekey = TARGETS[target]["effect_key"]
+    specs = [it["spec"] for it in items]
+    fit = fit_terms(specs, td0)
+    j = len(specs) - 1
+    if fit["ci_low"][j] <= 0 <= fit["ci_high"][j]:
+        return None
+    sigma2_eff = fit["sigma2"] * fit["inflation"]
+    out = []
+    for i, (it, s) in enumerate(zip(items, specs)):
+        others = [k for k in range(len(specs)) if k != i]
+        td_i = _subtract(td0, [specs[k] for k in others], fit["coef"][others])
+        pcis, edges = {}, []
+        for p in _param_paths(s):
+            bnd = it.get("bounds", {}).get(p)
+            if bnd is None:
+                v = _get(s, p)
+                bnd = (v * 0.5, v * 1.5)
+            lo, hi, edge = profile_ci(s, p, td_i, bnd, sigma2_eff)
+            pname = ".".join(str(x) for x in p)
+            pcis[pname] = [lo, hi]
+            if edge:
+                edges.append(pname)
+        flags = _flags(fit, i, it["gain"], cfg.search, n_fit, edges)
+        term = Term(s["signal"], s["form"], copy.deepcopy(s["params"]), coef=float(fit["coef"][i]),
+                    ci_low=float(fit["ci_low"][i]), ci_high=float(fit["ci_high"][i]),
+                    unit=coef_unit(TARGETS[target]["unit"], s))
+        it = dict(it)
+        it["effect"] = DeclaredEffect(name_for(ekey, s), ekey, statement=statement_for(ekey, term, flags, pcis),
+                                      terms=[term], meta={"diagnosis_target": target, "heldout_gain": float(it["gain"]),
+                                                          "param_ci": pcis, "weak_evidence": flags,
+                                                          "grid_start": it.get("grid_spec"),
+                                                          "autocorr_inflation": float(fit["inflation"])})
+        out.append(it)
+    return out
+
+
+def _loto_gain(spec: dict, td: TargetData) -> float:
+    from phevcal.diagnose.search import _design, loto_single
+    if len(td.fit_tests) < 2:
+        return 0.0
+    m, ys = _design(td, [spec], td.fit_tests)
+    return float(loto_single(m, ys)[0][0])
+
+
+def _look_ahead(cand, res, td: TargetData, cfg: DiagnoseConfig, say):
+    """When a product beat the best single term, look one step ahead: pair each with the best
+    term found on what it leaves, and keep the one whose pair explains more (the simpler on a tie).
+    Two effects acting together (e.g. at engine starts) can make a product look best alone."""
+    single = res.get("best_single")
+    if cand.spec["form"] != "product" or single is None:
+        return cand
+    from phevcal.diagnose.search import loto_set
+    joint = {}
+    for c in (cand, single):
+        coef = fit_terms([c.spec], td)["coef"]
+        r2 = search(_subtract(td, [c.spec], coef), cfg.search)
+        partner = r2["best"]
+        joint[id(c)] = loto_set([c.spec] + ([partner.spec] if partner is not None else []), td)
+        say(f"[diagnose] look-ahead {c.label} + {partner.label if partner else None}: joint gain {joint[id(c)]:.3f}")
+    m = max(cfg.search.product_margin_abs, cfg.search.product_margin * (1.0 - joint[id(single)]))
+    return single if joint[id(single)] >= joint[id(cand)] - m else cand
+
+
+def _item(c) -> dict:
+    return {"spec": c.spec, "gain": c.gain, "bounds": dict(c.param_bounds), "grid_spec": c.grid_spec, "label": c.label}
+
+
 def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), progress=None) -> dict:
-    """Run the loop; returns effects (DeclaredEffect, new ones only), summaries, errors, history."""
+    """Run the loop; returns effects (DeclaredEffect, new ones only), summaries, errors, history.
+
+    After the forward loop, a swap pass revisits every target with two or more terms: each term in
+    turn is taken out and the library searched again on what the others leave; a different
+    candidate replaces it when it explains clearly more, or as much with fewer parameters (the
+    forward step can take two effects acting together for one product term)."""
     say = progress or (lambda m: None)
     base = list(effects0)
-    found: dict[str, list] = {t: [] for t in TARGETS}     # target -> [(spec, effect)]
+    found: dict[str, list] = {t: [] for t in TARGETS}     # target -> [item dict with spec, effect, gain, ...]
     tds = {k: v for k, v in evaluate(base).items() if k in cfg.targets}
     before = tds
     summaries, history, exhausted = {}, [], set()
-    for it in range(cfg.max_effects):
+
+    def current_effects():
+        return base + [it["effect"] for t in TARGETS for it in found[t]]
+
+    for it_no in range(cfg.max_effects):
         cands = {}
         for target, td in tds.items():
             if target in exhausted:
                 continue
             res = search(td, cfg.search)
-            if it == 0:
+            if it_no == 0:
                 summaries[target] = structure(td, res["drivers"])
                 summaries[target]["library_size"] = res["library_size"]
                 summaries[target]["leading_signals"] = res["leading_signals"]
                 summaries[target]["top_candidates"] = res["ranking"][:8]
             b = res["best"]
-            say(f"[diagnose] iteration {it + 1} {target}: best {b.label if b else None} "
+            say(f"[diagnose] iteration {it_no + 1} {target}: best {b.label if b else None} "
                 f"gain {b.gain if b else 0:.3f} (structured share {res['drivers']['structured_share']:.3f})")
             if b is not None and b.gain >= cfg.search.min_gain and b.improved_folds >= res["need_folds"]:
                 cands[target] = (b, res)
@@ -129,53 +209,54 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
         target = max(cands, key=lambda k: cands[k][0].gain)
         cand, res = cands[target]
         td = tds[target]
-        ekey = TARGETS[target]["effect_key"]
-        prev = [e for _, e in found[target]]
-        td0 = _with_residual(td, prev)               # residual before any effect found for this target
-        specs = [s for s, _ in found[target]] + [cand.spec]
-        fit = fit_terms(specs, td0)
-        j = len(specs) - 1
-        if fit["ci_low"][j] <= 0 <= fit["ci_high"][j]:
+        cand = _look_ahead(cand, res, td, cfg, say)
+        td0 = _with_residual(td, [x["effect"] for x in found[target]])
+        items = _fit_target(target, found[target] + [_item(cand)], td0, cfg, len(td.fit_tests))
+        if items is None:
             say(f"[diagnose] {target}: {cand.label} rejected, its coefficient's interval includes zero")
             exhausted.add(target)
             continue
-        # profile intervals of nonlinear parameters, other terms held at their fit
-        new_effects = []
-        sigma2_eff = fit["sigma2"] * fit["inflation"]
-        for i, s in enumerate(specs):
-            others = [k for k in range(len(specs)) if k != i]
-            td_i = _subtract(td0, [specs[k] for k in others], fit["coef"][others])
-            pcis, edges = {}, []
-            lib = res["library"] if i == j else None
-            for p in _param_paths(s):
-                bnd = cand.param_bounds.get(p) if i == j else None
-                if bnd is None:
-                    v = _get(s, p)
-                    bnd = (v * 0.5, v * 1.5) if lib is None else _bounds_for(s, p, lib)
-                lo, hi, edge = profile_ci(s, p, td_i, bnd, sigma2_eff)
-                pname = ".".join(str(x) for x in p)
-                pcis[pname] = [lo, hi]
-                if edge:
-                    edges.append(pname)
-            gain = cand.gain if i == j else found[target][i][1].meta.get("heldout_gain", 0.0)
-            flags = _flags(fit, i, gain, cfg.search, len(td.fit_tests), edges)
-            term = Term(s["signal"], s["form"], copy.deepcopy(s["params"]), coef=float(fit["coef"][i]),
-                        ci_low=float(fit["ci_low"][i]), ci_high=float(fit["ci_high"][i]),
-                        unit=coef_unit(TARGETS[target]["unit"], s))
-            eff = DeclaredEffect(name_for(ekey, s), ekey, statement=statement_for(ekey, term, flags, pcis),
-                                 terms=[term], meta={"diagnosis_target": target, "heldout_gain": float(gain),
-                                                     "param_ci": pcis, "weak_evidence": flags,
-                                                     "grid_start": cand.grid_spec if i == j else
-                                                     found[target][i][1].meta.get("grid_start"),
-                                                     "autocorr_inflation": float(fit["inflation"])})
-            new_effects.append((s, eff))
-        found[target] = new_effects
-        say(f"[diagnose] added: {new_effects[-1][1].statement}")
-        effects = base + [e for t in TARGETS for _, e in found[t]]
-        tds = {k: v for k, v in evaluate(effects).items() if k in cfg.targets}
-        history.append({"iteration": it + 1, "target": target, "added": new_effects[-1][1].name,
-                        "heldout_gain": cand.gain, "errors": _errors(tds, f"after_{it + 1}")})
-    added = [e for t in TARGETS for _, e in found[t]]
+        found[target] = items
+        say(f"[diagnose] added: {items[-1]['effect'].statement}")
+        tds = {k: v for k, v in evaluate(current_effects()).items() if k in cfg.targets}
+        history.append({"iteration": it_no + 1, "target": target, "added": items[-1]["effect"].name,
+                        "heldout_gain": cand.gain, "errors": _errors(tds, f"after_{it_no + 1}")})
+    # swap pass
+    m_abs, m_rel = cfg.search.product_margin_abs, cfg.search.product_margin
+    for target in list(tds):
+        for _pass in range(cfg.swap_passes):
+            changed = False
+            for i in range(len(found[target])):
+                if len(found[target]) < 2:
+                    break
+                td = tds[target]
+                old = found[target][i]
+                td_i = _with_residual(td, [old["effect"]])
+                old_gain = _loto_gain(old["spec"], td_i)
+                res = search(td_i, cfg.search)
+                new = res["best"]
+                if new is None or new.label == old.get("label") or new.improved_folds < res["need_folds"]:
+                    continue
+                clearly = new.gain > old_gain + max(m_abs, m_rel * (1.0 - old_gain))
+                simpler = (complexity(new.spec) < complexity(old["spec"])
+                           and new.gain >= old_gain - max(m_abs, m_rel * (1.0 - new.gain)))
+                if not (clearly or simpler):
+                    continue
+                trial = [x for k, x in enumerate(found[target]) if k != i] + [_item(new)]
+                td0 = _with_residual(td, [x["effect"] for x in found[target]])
+                items = _fit_target(target, trial, td0, cfg, len(td.fit_tests))
+                if items is None:
+                    continue
+                say(f"[diagnose] swap {target}: {old['effect'].name} -> {items[-1]['effect'].statement}")
+                history.append({"iteration": len(history) + 1, "target": target, "swapped_out": old["effect"].name,
+                                "added": items[-1]["effect"].name, "heldout_gain": new.gain})
+                found[target] = items
+                tds = {k: v for k, v in evaluate(current_effects()).items() if k in cfg.targets}
+                history[-1]["errors"] = _errors(tds, f"after_{len(history)}")
+                changed = True
+            if not changed:
+                break
+    added = [it["effect"] for t in TARGETS for it in found[t]]
     errors = _errors(before, "before") + _errors(tds, "after")
     return {"effects": added, "summaries": summaries, "errors": errors, "history": history,
             "residual_after": {t: structure(td) for t, td in tds.items()}, "tds_before": before, "tds_after": tds}

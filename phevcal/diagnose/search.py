@@ -114,6 +114,22 @@ def _grams(mats: dict, ys: dict) -> tuple[dict, dict, dict]:
     return G, c, yy
 
 
+def loto_set(specs: list[dict], td: TargetData) -> float:
+    """Leave-one-test-out gain of several terms fitted jointly."""
+    tests = td.fit_tests
+    if len(tests) < 2:
+        return 0.0
+    mats, ys = _design(td, specs, tests)
+    G, c, yy = _grams(mats, ys)
+    gs, cs = sum(G.values()), sum(c.values())
+    sse = tot = 0.0
+    for h in tests:
+        beta = np.linalg.lstsq(gs - G[h], cs - c[h], rcond=None)[0]
+        sse += yy[h] - 2 * beta @ c[h] + beta @ G[h] @ beta
+        tot += yy[h]
+    return float(1.0 - sse / tot) if tot > 0 else 0.0
+
+
 def loto_single(mats: dict, ys: dict) -> tuple[np.ndarray, np.ndarray]:
     """Leave-one-test-out gain of each single column: (gain (p,), folds improved (p,))."""
     tests = list(mats)
@@ -453,4 +469,5 @@ def search(td: TargetData, cfg: SearchConfig = SearchConfig(), driver_info: dict
     pool = singles + prod_cands
     return {"best": best, "ranking": ranking[:15], "drivers": driver_info, "library_size": len(lib.specs) + len(prods),
             "signals": sigs, "leading_signals": lead_sigs, "library": lib, "need_folds": need,
-            "refined": [{"label": c.label, "gain": c.gain, "improved_folds": c.improved_folds} for c in pool]}
+            "refined": [{"label": c.label, "gain": c.gain, "improved_folds": c.improved_folds} for c in pool],
+            "best_single": max((c for c in singles if c.improved_folds >= need), key=lambda c: c.gain, default=None)}
