@@ -1,0 +1,92 @@
+"""The coolant correction on the real hybrid warm-up log (co2mpas demo, WLTP-H, 1 Hz).
+
+The log (tests/data/measured/co2mpas_demo_hybrid_wltp_h.csv) holds vehicle speed, engine speed and
+coolant temperature of a real hybrid on WLTC 3b, cold start at 24.75 degC -- no fuel, no engine
+torque, no ambient temperature, and it is another car than the paper's. So, stated plainly:
+
+- engine torque is estimated: while the engine runs it supplies the road-load power at the wheels
+  (paper_phev road-load and driveline parameters) divided by the gear efficiency, floored at an
+  idle load; this is what the physics replay is driven with (phevcal.residual.replay);
+- ambient = the coolant temperature at the start (a cold start);
+- there is one test, so the split is by WLTC phase, not by whole tests: train = low + medium
+  (0-1022 s, the warm-up), validation = high (1022-1477 s), test = extra high (1477-1800 s);
+- the thermal parameters of Eq. (10) are first calibrated on the training phases
+  (phevcal.calibrate.thermal), then the residual models correct that calibrated physics on the
+  paper's coolant features (eng_speed_rpm, intake_temp_c, egr_temp_c, oil_temp_c, coolant_dynamic_c),
+  free-running from the start of each phase.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+PHASES = (("train", 0, 1022), ("validation", 1022, 1477), ("test", 1477, 1801))
+FEATURES = ["eng_speed_rpm", "intake_temp_c", "egr_temp_c", "oil_temp_c", "coolant_dynamic_c"]
+IDLE_LOAD_KW = 2.0
+
+
+def load_log(path) -> pd.DataFrame:
+    d = pd.read_csv(path)
+    f = pd.DataFrame({"time_s": d["times"].to_numpy(float), "veh_speed_mps": d["velocities"].to_numpy(float) / 3.6,
+                      "eng_speed_rpm": d["engine_speeds_out"].to_numpy(float),
+                      "coolant_temp_c": d["engine_coolant_temperatures"].to_numpy(float)})
+    f["ambient_temp_c"] = float(f["coolant_temp_c"].iloc[0])
+    return f
+
+
+def estimate_torque(veh, f: pd.DataFrame) -> np.ndarray:
+    v = f["veh_speed_mps"].to_numpy()
+    a = np.gradient(v, f["time_s"].to_numpy())
+    rd = veh.road
+    force = (veh.mass_kg * veh.inertia_mass_factor * a + np.where(v > 0.1, veh.mass_kg * rd.gravity_mps2 * rd.crr, 0.0)
+             + 0.5 * rd.air_density_kgpm3 * rd.cd * rd.frontal_area_m2 * v * v)
+    p_kw = np.maximum(force * v / 1000.0 / veh.driveline.gear_efficiency_frac, IDLE_LOAD_KW)
+    w = f["eng_speed_rpm"].to_numpy() * math.pi / 30.0
+    on = f["eng_speed_rpm"].to_numpy() > 400.0
+    tq = np.where(on, p_kw * 1000.0 / np.maximum(w, 1.0), 0.0)
+    return np.minimum(tq, veh.engine_map.max_torque_nm(f["eng_speed_rpm"].to_numpy()))
+
+
+def coolant_on_log(path, *, vehicle="paper_phev", families=("svm", "mlp", "rnn", "lstm"), n_history=10,
+                   seed=0, hyper=None, history="auto", progress=None) -> dict:
+    from phevcal.calibrate.thermal import PATHS, calibrate_thermal
+    from phevcal.residual.fit import fit_residuals
+    from phevcal.residual.replay import replay
+    from phevcal.vehicles import load_vehicle
+
+    say = progress or (lambda m: None)
+    veh = load_vehicle(vehicle)
+    f = load_log(path)
+    f["eng_torque_nm"] = estimate_torque(veh, f)
+    f["fuel_rate_gps"] = np.nan
+    t = f["time_s"].to_numpy()
+    lo, hi = PHASES[0][1], PHASES[0][2]
+    train = f[(t >= lo) & (t < hi)].reset_index(drop=True)
+    say("calibrating the thermal parameters on the training phases")
+    cal = calibrate_thermal(veh, None, ["train"], [], {"train": train}, dt_s=1.0)
+    veh_cal = veh.with_updates({p: cal["parameters"][p]["value"] for p in PATHS})
+    start = {"coolant_temp_c": float(f["coolant_temp_c"].iloc[0]), "ambient_temp_c": float(f["ambient_temp_c"].iloc[0])}
+    sim = replay(veh_cal, f, dt_s=1.0, start=start)
+    sim_nom = replay(veh, f, dt_s=1.0, start=start)
+    fr = sim.copy()
+    fr["coolant_meas_c"] = f["coolant_temp_c"].to_numpy()
+    fr["fuel_meas_gps"] = np.nan
+    tests = []
+    for name, a, b in PHASES:
+        m = (t >= a) & (t < b)
+        tests.append({"id": f"co2mpas_wltp_h:{name}", "cycle": "wltc", "split": name,
+                      "frame": fr[m].reset_index(drop=True)})
+    res = fit_residuals(tests, families=families, targets=["coolant"], features={"coolant": FEATURES},
+                        n_history=n_history, seed=seed, hyper=hyper, history=history, progress=say)
+    nominal = {}
+    for name, a, b in PHASES:
+        m = (t >= a) & (t < b)
+        nominal[name] = float(np.mean(np.abs(sim_nom["coolant_dynamic_c"].to_numpy()[m] - f["coolant_temp_c"].to_numpy()[m])))
+    return {"log": str(Path(path).name), "thermal_calibration": cal, "nominal_physics_mae_c": nominal,
+            "comparison": res["comparison"], "chosen": res["chosen"], "info": res["info"],
+            "torque": "estimated from road load (paper_phev parameters), idle floor %.1f kW" % IDLE_LOAD_KW,
+            "split": "by WLTC phase: train low+medium, validation high, test extra high"}
