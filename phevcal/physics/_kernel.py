@@ -13,7 +13,6 @@ import math
 import numpy as np
 
 try:  # numba is a declared dependency; the numpy path is used if it cannot compile here
-    import numba
     from numba import njit
     HAVE_NUMBA = True
 except Exception:  # pragma: no cover

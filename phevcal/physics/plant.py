@@ -30,7 +30,6 @@ pre-sampled on uniform grids (phevcal.physics.interp); see benchmarks/bench_plan
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -41,7 +40,6 @@ from phevcal.physics import engine_mvm as mvm_mod
 from phevcal.physics import thermal as th_mod
 from phevcal.physics.effects import EffectSet
 from phevcal.physics.powertrain import ALL_MODES, MODES, S1, S2, best_mode, pick, solve_for_battery_power
-from phevcal.units import RADPS_PER_RPM
 
 NEVER_S = 1.0e6  # clock value for "no such event since reset"
 
@@ -66,6 +64,7 @@ class PlantState:
     n_mode_changes: np.ndarray
     fuel_used_g: np.ndarray
     distance_m: np.ndarray
+    bat_current_a: np.ndarray  # of the last step (what effects see as the current at a step's start)
 
     def copy(self) -> "PlantState":
         return PlantState(**{f.name: np.array(getattr(self, f.name), copy=True) for f in fields(self)})
@@ -173,7 +172,8 @@ class PhysicsPlant:
                                  eng_on=np.zeros(B, bool), mode=np.zeros(B, np.int64),
                                  t_since_engine_start_s=np.full(B, NEVER_S), t_since_engine_stop_s=np.full(B, NEVER_S),
                                  t_since_mode_change_s=np.full(B, NEVER_S), n_engine_starts=np.zeros(B, np.int64),
-                                 n_mode_changes=np.zeros(B, np.int64), fuel_used_g=z.copy(), distance_m=z.copy())
+                                 n_mode_changes=np.zeros(B, np.int64), fuel_used_g=z.copy(), distance_m=z.copy(),
+                                 bat_current_a=z.copy())
         self.effects.reset()
         return self._state
 
@@ -247,7 +247,7 @@ class PhysicsPlant:
             s = {"time_s": st.time_s, "dt_s": dt, "veh_speed_mps": v, "accel_mps2": a, "eng_speed_rpm": s_e,
                  "eng_torque_nm": t_e, "eng_power_kw": p_e, "eng_on": eng_on, "coolant_temp_c": st.coolant_temp_c,
                  "oil_temp_c": st.oil_temp_c, "ambient_temp_c": st.ambient_temp_c, "intake_temp_c": t_int,
-                 "soc_frac": st.soc_frac, "bat_current_a": self._last_current, "bat_power_kw": p_bat,
+                 "soc_frac": st.soc_frac, "bat_current_a": st.bat_current_a, "bat_power_kw": p_bat,
                  "fuel_rate_gps": np.where(eng_on, fuel_q, 0.0), "t_since_engine_start_s": t_start,
                  "t_since_engine_stop_s": t_stop, "t_since_mode_change_s": t_mode, "mode": mode}
             if self.batch is None:
@@ -347,9 +347,8 @@ class PhysicsPlant:
                          eng_on=eng_on, mode=mode, t_since_engine_start_s=t_start, t_since_engine_stop_s=t_stop,
                          t_since_mode_change_s=t_mode, n_engine_starts=st.n_engine_starts + started,
                          n_mode_changes=st.n_mode_changes + mode_changed, fuel_used_g=st.fuel_used_g + fuel * dt,
-                         distance_m=st.distance_m + v * dt)
+                         distance_m=st.distance_m + v * dt, bat_current_a=cur)
         self._state = new
-        self._last_current = cur
         out = {
             "time_s": st.time_s, "veh_speed_mps": v, "accel_mps2": a, "ambient_temp_c": ta,
             "eng_speed_rpm": s_e, "eng_torque_cmd_nm": t_e, "eng_torque_nm": t_e, "throttle_deg": mv["throttle_deg"],
@@ -386,26 +385,9 @@ class PhysicsPlant:
             return {kk: res[kk] for kk in out}
         return out
 
-    # helpers ------------------------------------------------------------------
-    @property
-    def _aero_k(self):
-        rd = self.veh.road
-        return 0.5 * rd.air_density_kgpm3 * rd.cd * rd.frontal_area_m2
-
-    _last_current = 0.0
-
 
 _KERNEL_COLS = ("eng_speed_rpm", "eng_torque_nm", "eng_power_kw", "gen_speed_rpm", "gen_torque_nm", "gen_power_kw",
                 "mot_speed_rpm", "mot_torque_nm", "mot_power_kw", "p_bat_kw", "unmet_power_kw", "brake_power_kw",
                 "fuel_rate_gps")
 _NON_FLOAT = ("mode", "eng_on", "limit_violation", "mode_req_denied", "limit_engine", "limit_mg1", "limit_mg2",
               "limit_battery", "limit_soc")
-
-
-def _scalar(v):
-    a = np.asarray(v)
-    if a.ndim == 0:
-        x = a.item()
-    else:
-        x = a.reshape(-1)[0].item()
-    return x

@@ -220,6 +220,21 @@ def test_mode_requests_and_limits(veh):
         p.step(10.0, 0.0, 0.0, "turbo")
 
 
+def test_effects_see_restored_state(veh):
+    seen = []
+    p = PhysicsPlant(veh, effects=[lambda s: seen.append(s["bat_current_a"]) or {}])
+    p.reset(soc_frac=0.4)
+    p.step(12.0, 0.4, 10.0)
+    snap = p.state.copy()
+    p.step(14.0, 0.2, -8.0)
+    p.state = snap
+    p.step(14.0, 0.2, -8.0)
+    assert seen[0] == 0.0 and seen[1] == seen[2] != 0.0
+    p.reset(soc_frac=0.4)
+    p.step(12.0, 0.4, 10.0)
+    assert seen[3] == 0.0
+
+
 def test_bad_inputs_and_state_restore(veh):
     with pytest.raises(PhevcalError):
         PhysicsPlant(veh, dt_s=0)
