@@ -12,15 +12,16 @@ from phevcal.cli.common import JSON_OPT, emit, handle_errors, log
 
 def _human(r: dict) -> None:
     typer.echo(f"wrote {r['out']}  ({r['rows']} rows at 10 Hz, {r['format']})")
+    l100 = "n/a" if r["fuel_l_per_100km"] is None else f"{r['fuel_l_per_100km']:.2f}"
     typer.echo(f"cycle {r['cycle']}: {r['distance_km']:.3f} km, fuel {r['fuel_l']:.3f} L "
-               f"({r['fuel_l_per_100km']:.2f} L/100 km), SOC {r['soc_start_frac']:.3f} -> {r['soc_final_frac']:.3f}, "
+               f"({l100} L/100 km), SOC {r['soc_start_frac']:.3f} -> {r['soc_final_frac']:.3f}, "
                f"coolant {r['coolant_start_c']:.1f} -> {r['coolant_end_c']:.1f} degC, "
                f"{r['engine_starts']} engine starts")
     typer.echo(f"effects: {', '.join(r['effects']) or 'none'}; seed {r['seed']}")
     if "effect_delta" in r:
         d = r["effect_delta"]
         typer.echo(f"baseline without the plug-ins: {r['baseline']['out']}; difference: fuel {d['fuel_g']:+.1f} g "
-                   f"({d['fuel_l_per_100km']:+.3f} L/100 km), final SOC {d['soc_final_frac']:+.4f}, "
+                   f"({d['fuel_l_per_100km'] or 0.0:+.3f} L/100 km), final SOC {d['soc_final_frac']:+.4f}, "
                    f"coolant end {d['coolant_end_c']:+.2f} degC")
 
 
@@ -80,8 +81,9 @@ def command(
         b = base.summary
         summary["baseline"] = {"out": str(bpath), "fuel_g": b["fuel_g"], "fuel_l_per_100km": b["fuel_l_per_100km"],
                                "soc_final_frac": b["soc_final_frac"], "coolant_end_c": b["coolant_end_c"]}
+        l1, l0 = res.summary["fuel_l_per_100km"], b["fuel_l_per_100km"]
         summary["effect_delta"] = {"fuel_g": res.summary["fuel_g"] - b["fuel_g"],
-                                   "fuel_l_per_100km": res.summary["fuel_l_per_100km"] - b["fuel_l_per_100km"],
+                                   "fuel_l_per_100km": None if l1 is None or l0 is None else l1 - l0,
                                    "soc_final_frac": res.summary["soc_final_frac"] - b["soc_final_frac"],
                                    "coolant_end_c": res.summary["coolant_end_c"] - b["coolant_end_c"]}
     emit(summary, as_json, _human)

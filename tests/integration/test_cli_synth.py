@@ -111,6 +111,24 @@ def test_json_summary_fields_and_other_formats(tmp_path, short_cycle):
         assert set(CHANNELS) - {"time_s"} <= set(m.channels_db)
 
 
+def test_factory_plugin_with_effect_args_and_human_output(tmp_path, short_cycle):
+    out, base = tmp_path / "f.csv", tmp_path / "b.csv"
+    r = _synth("--cycle", str(short_cycle), "--cold-start", "--soc", "0.28", "--truth", "nominal", "--no-sensors",
+               "--effect", f"{EFF}:cold_fuel_factor", "--effect-arg", "threshold_c=80", "--effect-arg", "frac=0.5",
+               "--out", str(out), "--baseline-out", str(base))
+    assert r.exit_code == 0, r.output
+    assert "cold_fuel_factor(threshold_c=80, frac=0.5)" in r.stdout and "difference: fuel +" in r.stdout
+    a, b = pd.read_csv(out), pd.read_csv(base)
+    on = (a["eng_speed_rpm"] > 500) & (b["eng_speed_rpm"] > 500)
+    assert on.sum() > 50
+    # +50 % of the fuel while the coolant is below 80 degC (the whole short cold drive)
+    ratio = a.loc[on, "fuel_rate_gps"].sum() / b.loc[on, "fuel_rate_gps"].sum()
+    assert 1.3 < ratio < 1.6
+    r = _synth("--cycle", str(short_cycle), "--effect", f"{EFF}:cold_fuel_factor", "--effect-arg", "nope=1",
+               "--out", str(tmp_path / "g.csv"))
+    assert r.exit_code != 0 and "rejected its arguments" in _error_line(r) and not (tmp_path / "g.csv").exists()
+
+
 def test_same_seed_same_log(tmp_path, short_cycle):
     cyc = short_cycle
     outs = []
