@@ -62,6 +62,7 @@ class BatchedPlantVecEnv(VecEnv):
         else:
             act = spaces.Box(0.0, self.p_eng_max_kw, shape=(1,), dtype=np.float32)
             obs = spaces.Box(-10.0, 10.0, shape=(3,), dtype=np.float32)
+        self.render_mode = None
         super().__init__(self.B, obs, act)
         self.rng = np.random.default_rng(seed)
         self._actions = None
