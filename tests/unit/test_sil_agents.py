@@ -54,3 +54,37 @@ def test_observation_from_can_equals_env_observation(tmp_path, strategy):
 def test_env_defaults_are_read_from_the_env():
     d = env_defaults()
     assert d["n_fx"] >= 1 and d["t_fx_s"] > 0 and d["t_avg_s"] > 0
+
+
+@pytest.mark.parametrize("strategy,decision_s", [("rl", 1.0), ("rl-ecms", 3.0)])
+def test_agent_through_the_dbc_matches_evaluate(tmp_path, monkeypatch, strategy, decision_s):
+    """In-process, through the DBC encode/decode (no bus): the agent's run equals phevcal evaluate's
+    run_agent within the tolerance -- conventional RL's engine-power command and a held action included."""
+    torch = pytest.importorskip("torch")
+    torch.set_num_threads(1)
+    monkeypatch.setenv("PHEVCAL_HOME", str(tmp_path / "home"))
+    from phevcal import refs
+    from phevcal.cycles import load_cycle
+    from phevcal.env.agents import TrainConfig, save_agent, train
+    from phevcal.sil import reference, result
+
+    c = load_cycle("us06")
+    p = tmp_path / "c.csv"
+    p.write_text("time_s,speed_mps\n" + "".join(f"{t:g},{v:.4f}\n" for t, v in zip(c.time_s[:80], c.speed_mps[:80])))
+    plant = make_plant("quasi-static")
+    cfg = TrainConfig(strategy=strategy, cycle=str(p), episodes=1, buffer_size=300, net_arch=[16, 16],
+                      decision_s=decision_s)
+    save_agent(train(cfg, plant.handle, work_dir=tmp_path / "w"), cfg, plant.handle,
+               refs.kind_root("agents") / "a" / "v1")
+    _, t, v, a, rem = load_trace(str(p), 1.0)
+    spec = f"{strategy}:a"
+    off = reference.offline(plant, spec, t, v, a, rem)
+    q = reference.quantised(plant, spec, t, v, a, rem, Codec(load_dbc()), "quasi-static")
+    d = result.difference(q, off, 1.0)
+    assert d["soc_max_abs"] <= result.TOLERANCE["soc_max_abs"]
+    assert d["fuel_rel"] is None or d["fuel_rel"] <= 0.02
+    assert np.sum(off["fuel_rate_gps"]) > 0  # the engine ran: the comparison is not 0 == 0
+    if strategy == "rl-ecms":  # the action is held for decision_s = 3 steps
+        lam = q["cmd_value"]
+        k = np.arange(lam.size)
+        assert np.all(lam == lam[k - k % 3])
