@@ -170,8 +170,15 @@ class Runner:
                     if hit and _outputs_exist(_outputs_from_run(hit)):
                         plan.key, plan.run_id, plan.outputs = key, hit["id"], _outputs_from_run(hit)
                         plan.reason += f" (outputs of run {hit['id']} reused)"
+                        return plan
                 except PhevcalError:
                     pass
+            # not up to date: --only still uses this step's latest finished outputs, and says so
+            prev = self._previous(step)
+            if prev is not None and _outputs_exist(_outputs_from_run(prev)):
+                plan.run_id, plan.outputs = prev["id"], _outputs_from_run(prev)
+                plan.key = prev.get("input_hash")
+                plan.reason += f" (outputs of run {prev['id']} reused; it is out of date: run without --only to refresh)"
             return plan
         why_not = stage.unavailable()
         if why_not:
@@ -180,6 +187,10 @@ class Runner:
         if missing:
             pending = [m for m in missing if plans[m].action == "run" and not executing]
             if pending:
+                if step.uses != "report":           # the params are checked all the same
+                    kinds = set(ups) | {k for d in set(step.needs) | set(step.after)
+                                        for k in STAGES[self.spec.step(d).uses].produces}
+                    stage.check_params(step.params, kinds, where)
                 return StepPlan(step.name, step.uses, "run",
                                 f"upstream {', '.join(pending)} will run first; its outputs decide")
             return StepPlan(step.name, step.uses, "blocked",

@@ -418,21 +418,107 @@ class PlantStage(Stage):
 
 
 class AgentsStage(Stage):
+    """train-agent: its --json lists the agents written (``agents: [{name, path, config, curve}]``)."""
+
     def outputs(self, result, params, upstream=None):
+        agents = [a for a in (result.get("agents") or []) if isinstance(a, dict)]
+        refs_, shas = [], []
+        for ag in agents:
+            p = ag.get("path")
+            if p:
+                refs_.append(str(p))
+                man = Path(p) / "manifest.json"
+                shas.append(sha256_file(man) if man.exists() else sha256_json(ag.get("config")))
+        if not refs_:
+            raise PhevcalError("'phevcal train-agent' reported no agent it wrote",
+                               fix="its --json must carry agents: [{name, path, ...}]")
+        # one artifact for all the agents of the step; 'path' empty as they are several directories
+        return {"agents": Artifact("agents", ",".join(refs_), "", sha256_json(shas))}
+
+    def metrics(self, result):
         out = {}
-        a = _artifact_for("agent", result, "agents")
-        agents = result.get("agents")
-        if a is not None:
-            out["agents"] = Artifact("agents", a.ref, a.path, a.sha256)
-        elif isinstance(agents, list) and agents:
-            refs = []
-            for ag in agents:
-                nv = _ref_from({"agent": ag}, "agent")
-                if nv:
-                    refs.append(f"{nv[0]}@{_version_str(nv[1])}")
-            out["agents"] = Artifact("agents", ",".join(refs), "", sha256_json(agents))
-        else:
-            out["agents"] = _result_artifact("agents", result)
+        for ag in result.get("agents") or []:
+            if isinstance(ag, dict) and ag.get("curve"):
+                out[f"final_return[{ag.get('name')}]"] = float(ag["curve"][-1].get("return", float("nan")))
+                out[f"train_wall_s[{ag.get('name')}]"] = float(ag.get("train_wall_s") or 0.0)
+        return out
+
+
+class EvaluateStage(Stage):
+    """evaluate, plus the per-step traces of every strategy for the report's Fig. 18 and Fig. 20.
+
+    ADAPTER (pipeline room, marked): ``phevcal evaluate --json`` reports the scores but not the
+    trajectories they were computed from. Until it does, the runner listens in on the scoring
+    call ``phevcal.evaluate.compare._record(strategy, cycle, seed, trace, ...)`` while the command
+    runs in-process, and keeps each undisturbed trace (downsampled to ``TRACE_EVERY_S``) in the
+    step's result as ``trajectories`` -- the same numbers the scores came from, nothing re-run.
+    If the evaluate room adds traces to its output, this adapter is to be dropped.
+    """
+
+    TRACE_EVERY_S = 2
+
+    def run(self, params, upstream, where=""):
+        import contextlib
+
+        captured: list[dict] = []
+        patch = contextlib.nullcontext()
+        try:
+            from phevcal.evaluate import compare as _cmp
+            orig = getattr(_cmp, "_record", None)
+        except ImportError:
+            orig = None
+        if orig is not None:
+            def _record(strategy, cycle, seed, trace, *a, **kw):
+                r = orig(strategy, cycle, seed, trace, *a, **kw)
+                captured.append({"record": r, "trace": trace})
+                return r
+
+            @contextlib.contextmanager
+            def _patched():
+                _cmp._record = _record
+                try:
+                    yield
+                finally:
+                    _cmp._record = orig
+            patch = _patched()
+        with patch:
+            out = super().run(params, upstream, where)
+        trajs = {}
+        speed = None
+        try:
+            from phevcal.cycles import load_cycle
+            from phevcal.evaluate.rollout import cycle_steps
+            cyc = (out.result.get("meta") or {}).get("cycle") or params.get("cycle", "wltc")
+            dt = float((out.result.get("meta") or {}).get("dt_s") or 1.0)
+            speed, _ = cycle_steps(load_cycle(cyc), dt)
+        except Exception:  # noqa: BLE001 -- the traces are an extra; never fail the stage for them
+            dt = 1.0
+        k = max(1, int(round(self.TRACE_EVERY_S / dt)))
+        for c in captured:
+            r, tr = c["record"], c["trace"]
+            if (r.get("disturbance_pct") or 0) > 0:
+                continue
+            label = str(r.get("strategy")) + (f" (seed {r['seed']})" if r.get("seed") is not None else "")
+            if r.get("tau") is not None and len({x["record"].get("tau") for x in captured}) > 1:
+                label += f" τ={r['tau']:g}"
+            d = {}
+            for key, v in (tr or {}).items():
+                try:
+                    import numpy as np
+                    arr = np.asarray(v, dtype=float).reshape(-1)
+                except (TypeError, ValueError):
+                    continue
+                d[key] = [round(float(x), 5) for x in arr[::k]]
+            if d:
+                n = len(next(iter(d.values())))
+                d["time_s"] = [i * k * dt for i in range(n)]
+                if speed is not None and "veh_speed_mps" not in d:
+                    d["veh_speed_mps"] = [round(float(x), 4) for x in speed[::k][:n]]
+                trajs[label] = d
+        if trajs:
+            out.result["trajectories"] = trajs
+            out.result["trajectories_note"] = (f"per-step traces the scores were computed from, every {k * dt:g} s "
+                                               "(captured by the pipeline runner)")
         return out
 
 
@@ -527,9 +613,9 @@ STAGES: dict[str, Stage] = {s.uses: s for s in [
     AgentsStage("train-agent", "train-agent", consumes={"plant": "plant"}, produces=("agents",),
                 code=("control", "env", "plant", "physics", "cli/train_cmd.py"),
                 description="TD3 agents (RL-ECMS, conventional RL)"),
-    Stage("evaluate", "evaluate", consumes={"plant": "plant", "agents": "agent"},
+    EvaluateStage("evaluate", "evaluate", consumes={"plant": "plant", "agents": "agent"},  # code: + its adapter
           optional_consumes=("agents",), produces=("evaluation",),
-          code=("evaluate", "control", "env", "plant", "physics", "cli/evaluate_cmd.py"),
+          code=("evaluate", "control", "env", "plant", "physics", "cli/evaluate_cmd.py", "pipeline/stages.py"),
           description="strategy comparison (Tables 4-6)"),
     ReportStage("report", "report", consumes={}, produces=("report",), code=("report",),
                 description="HTML report from the tracking store"),

@@ -379,8 +379,10 @@ def _curves(st: StepData):
                            for i, x in enumerate(lc)]
                 else:
                     pts = [(i, float(v)) for i, v in enumerate(lc)]
-                lab = f"{ag.get('strategy', st.name)}" + (f" τ={ag['tau']}" if ag.get("tau") is not None and
-                                                          "tau" in st.name else "")
+                cfg = ag.get("config") or {}
+                strat = ag.get("strategy") or cfg.get("strategy") or st.name
+                tau = ag.get("tau", cfg.get("tau"))
+                lab = f"{strat} (τ={tau:g})" if isinstance(tau, (int, float)) else str(strat)
                 out.append((lab, pts))
     if out:
         return out
@@ -422,6 +424,8 @@ def _mean_sd(vals):
 def _pm(m, s, d=3):
     if m is None:
         return "–"
+    if float(m).is_integer() and (s is None or float(s).is_integer()) and abs(m) < 1e6 and d == 3:
+        return _Raw(str(int(m)) + (f" ± {int(s)}" if s else ""))    # counts stay counts
     return _Raw(fmt(m, d) + (f" ± {fmt(s, d)}" if s is not None else ""))
 
 
