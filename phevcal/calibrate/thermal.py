@@ -80,17 +80,22 @@ def simulate(vehicle, theta, batch, dt_s):
     return out
 
 
-def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=None) -> dict:
+def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=None, paths=None) -> dict:
+    """``paths``: the thermal parameters to fit (default all of PATHS); the others stay nominal."""
     say = progress or (lambda m: None)
     if any("coolant_temp_c" not in frames[t] or "eng_torque_nm" not in frames[t] for t in train):
         return {"skipped": {"group": "thermal", "reason": "coolant_temp_c / eng_torque_nm missing"}}
     say(f"calibrating thermal on {len(train)} training tests (batched coolant simulation)")
     tr = _batch(_inputs(vehicle, ds, train, frames, dt_s))
     ho = _batch(_inputs(vehicle, ds, held, frames, dt_s)) if held else None
-    theta0 = [float(getattr(vehicle.engine.thermal, p.split(".")[-1])) for p in PATHS]
+    fit_paths = list(paths or PATHS)
+    full0 = {p: float(getattr(vehicle.engine.thermal, p.split(".")[-1])) for p in PATHS}
+    theta0 = [full0[p] for p in fit_paths]
 
     def fun(theta, data):
-        sim = simulate(vehicle, theta, data, dt_s)
+        full = dict(full0)
+        full.update(zip(fit_paths, theta))
+        sim = simulate(vehicle, [full[p] for p in PATHS], data, dt_s)
         arr, _, valid, _ = data
         return (sim - arr["meas"])[valid]
 
@@ -98,7 +103,7 @@ def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=No
     saved = dict(core.BOUNDS)
     core.BOUNDS.update(BOUNDS)
     try:
-        res = _fit_group("thermal", PATHS, fun, theta0, tr, ho, "degC", tol=1e-5)
+        res = _fit_group("thermal", fit_paths, fun, theta0, tr, ho, "degC", tol=1e-5)
     finally:
         core.BOUNDS.clear()
         core.BOUNDS.update(saved)

@@ -10,8 +10,9 @@ torque, no ambient temperature, and it is another car than the paper's. So, stat
 - ambient = the coolant temperature at the start (a cold start);
 - there is one test, so the split is by WLTC phase, not by whole tests: train = low + medium
   (0-1022 s, the warm-up), validation = high (1022-1477 s), test = extra high (1477-1800 s);
-- the thermal parameters of Eq. (10) are first calibrated on the training phases
-  (phevcal.calibrate.thermal), then the residual models correct that calibrated physics on the
+- the thermal parameters of Eq. (10) (thermal mass, convection, exhaust share; the radiator is not
+  identifiable from a warm-up below the thermostat and stays nominal) are first calibrated on the
+  training phases (phevcal.calibrate.thermal), then the residual models correct that calibrated physics on the
   paper's coolant features (eng_speed_rpm, intake_temp_c, egr_temp_c, oil_temp_c, coolant_dynamic_c),
   free-running from the start of each phase.
 """
@@ -67,8 +68,10 @@ def coolant_on_log(path, *, vehicle="paper_phev", families=("svm", "mlp", "rnn",
     lo, hi = PHASES[0][1], PHASES[0][2]
     train = f[(t >= lo) & (t < hi)].reset_index(drop=True)
     say("calibrating the thermal parameters on the training phases")
-    cal = calibrate_thermal(veh, None, ["train"], [], {"train": train}, dt_s=1.0)
-    veh_cal = veh.with_updates({p: cal["parameters"][p]["value"] for p in PATHS})
+    # the radiator is not identifiable from a warm-up that stays below the thermostat: held nominal
+    fit_paths = [p for p in PATHS if "radiator" not in p]
+    cal = calibrate_thermal(veh, None, ["train"], [], {"train": train}, dt_s=1.0, paths=fit_paths)
+    veh_cal = veh.with_updates({p: cal["parameters"][p]["value"] for p in fit_paths})
     start = {"coolant_temp_c": float(f["coolant_temp_c"].iloc[0]), "ambient_temp_c": float(f["ambient_temp_c"].iloc[0])}
     sim = replay(veh_cal, f, dt_s=1.0, start=start)
     sim_nom = replay(veh, f, dt_s=1.0, start=start)

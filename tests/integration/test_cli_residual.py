@@ -111,7 +111,7 @@ def test_calibrate_select_fit_show(home):
     assert sel["importance_type"] == "gain" and "paper" in sel and len(sel["figures"]) == 4
 
     fit = _json("fit-residual", "--dataset", "toy", "--model", "all", "--target", "both", "--split", _split(),
-                "--max-epochs", "4", "--svr-max-samples", "200", "-M", "4", "--json")
+                "--max-epochs", "4", "--svr-max-samples", "200", "-M", "4", "--history", "off", "--json")
     recs = fit["comparison"]
     assert {r["model"] for r in recs} == {"dynamic", "quasi_static", "average", "svm", "mlp", "rnn", "lstm"}
     for r in recs:
@@ -126,6 +126,16 @@ def test_calibrate_select_fit_show(home):
     # the learned correction helps on the held-out cycle (free-running), for both targets
     assert mae("coolant", fit["chosen"]["coolant"]) < mae("coolant", "dynamic")
     assert mae("fuel", fit["chosen"]["fuel"]) < mae("fuel", "average")
+
+    # the written plant loads (hashes checked) and steps with the real PhysicsPlant, batched
+    from phevcal.plant import load_plant
+    hp = load_plant("hybrid", batch=4)
+    assert hp.ref == "hybrid@v1"
+    hp.reset(soc_frac=np.full(4, 0.34), coolant_temp_c=np.full(4, 25.0), ambient_temp_c=np.full(4, 25.0))
+    for k in range(5):
+        o = hp.step(np.full(4, 8.0 + k), np.full(4, 0.8), np.full(4, -5.0))
+    assert np.all(np.isfinite(o["coolant_temp_c"])) and np.all(o["fuel_rate_gps"] >= 0)
+    assert not np.allclose(o["coolant_temp_c"], o["coolant_temp_dynamic_c"])
 
     show = _json("plant", "show", "hybrid", "--json")
     assert show["lineage"]["dataset_hash"] and show["lineage"]["fit_run"] == fit["run_id"]
