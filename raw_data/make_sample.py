@@ -24,6 +24,9 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 PLANTED = HERE / "planted_effects.py"
+# The VCU calibration the sample was driven with, pinned (a copy of phevcal/control/rule_based.toml at
+# the sample's commit), so that tuning the rule-based baseline later does not change the sample.
+CONTROLLER = HERE / "rule_based_sample.toml"
 
 TRUTH_SEED = 2026
 # The planted undeclared effects (raw_data/planted_effects.py); values documented in README.md.
@@ -81,7 +84,7 @@ def make(out_dir: Path, only: list[str] | None = None, overwrite: bool = False) 
              for tid, cycle, cold, amb, soc, split, seed in chosen]
     t0 = time.perf_counter()
     # one true unit, all tests stepped together (a batched plant)
-    results = drive_batch(batch, truth_seed=TRUTH_SEED,
+    results = drive_batch(batch, truth_seed=TRUTH_SEED, controller_params=CONTROLLER,
                           progress=lambda k, n: print(f"  step {k}/{n}", file=sys.stderr))
     print(f"drove {len(batch)} tests in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     records = []
