@@ -67,7 +67,8 @@ def command(
     res = drive(cycle, effects=effect or [], effect_args=effect_arg or None, seed=seed, truth_seed=truth_seed,
                 cold_start=cold_start, coolant_temp_c=coolant_temp_c, ambient_temp_c=ambient_temp_c, soc_frac=soc,
                 soc_target_frac=soc_target, vehicle=vehicle, truth=truth, sensors=not no_sensors,
-                baseline=baseline_out is not None)
+                baseline=baseline_out is not None,
+                progress=lambda k, n: log(f"  {100 * k // max(n, 1)} % ({k / 10:.0f} of {n / 10:.0f} s)") if k % 3000 == 0 else None)
     res, base = res if baseline_out is not None else (res, None)
     # write both or neither: the baseline first into its temp name, then the main log
     path = write(res, out, fmt=f, overwrite=overwrite)
