@@ -152,9 +152,9 @@ if HAVE_NUMBA:
                     gge, yge, gocv, yocv, grd, yrd, out_f, out_b, out_i):
         """For each of B plants: solve the four modes for the battery request, pick the mode.
 
-        out_f (B, 13): s_e, t_e, p_e, s_g, t_g, p_gen, s_m, t_m, p_mot, p_bat, unmet, brake, fuel
-        out_b (B, 6): feasible, eng_ok-flag(not), mg1(not), mg2(not), battery(not), denied
-        out_i (B,): mode
+        out_f (13, B): s_e, t_e, p_e, s_g, t_g, p_gen, s_m, t_m, p_mot, p_bat, unmet, brake, fuel
+        out_b (6, B): feasible, engine limit hit, MG1 limit hit, MG2 limit hit, battery limit hit, request denied
+        out_i (B,): mode  (rows of out_f/out_b are contiguous: the caller takes them as views)
         """
         B = ww_a.size
         res = np.zeros((4, 13))
@@ -209,13 +209,13 @@ if HAVE_NUMBA:
                 else:
                     denied = True
             for q in range(13):
-                out_f[b, q] = res[k, q]
-            out_b[b, 0] = ok[k, 0]
-            out_b[b, 1] = not ok[k, 1]
-            out_b[b, 2] = not ok[k, 2]
-            out_b[b, 3] = not ok[k, 3]
-            out_b[b, 4] = not ok[k, 4]
-            out_b[b, 5] = denied
+                out_f[q, b] = res[k, q]
+            out_b[0, b] = ok[k, 0]
+            out_b[1, b] = not ok[k, 1]
+            out_b[2, b] = not ok[k, 2]
+            out_b[3, b] = not ok[k, 3]
+            out_b[4, b] = not ok[k, 4]
+            out_b[5, b] = denied
             out_i[b] = k
 
 
@@ -259,7 +259,7 @@ if HAVE_NUMBA:
     @njit(cache=True)
     def post_step(dt, s_e_a, t_e_a, p_e_a, p_bat_a, fuel_q_a, eng_on_a, loss_a, fuel_eff_a, q_eff_a, soc_a, tc_a,
                   to_a, ta_a, texh_a, pint_a, q, gf, zf, gw, yw, gocv, yocv, grd, yrd, grc, yrc, out):
-        """Vectorised over B plants: writes the POST_COLS columns of ``out`` (B, len(POST_COLS))."""
+        """Vectorised over B plants: writes the POST_COLS rows of ``out`` (len(POST_COLS), B)."""
         (L_th, lhv, mu, xi, t_star, t_c0, cd, dia, th0, gam, R, p_amb, v_int, c1, c2, c3, eps, s1, s2, s3, s4, egr_max,
          k_egr, egr_on_c, lam_en, lam_load) = q[0:26]
         (x_exh, ua_rad, t_open, t_full, ua_conv, cab_set, cab_k, cab_max, cab_lo, cab_hi, c_oil, ua_oc, f_oil, ua_oa,
@@ -350,7 +350,7 @@ if HAVE_NUMBA:
             # ECU schedules
             ld = min(t_ind / tmax1, 1.0)
             krpm = s_e / 1000.0
-            o = out[b]
+            o = out[:, b]
             o[0], o[1], o[2], o[3], o[4], o[5] = p_int, (eps * p_int if on else p_amb), m_at, m_egr, m_ac, vp
             o[6], o[7], o[8], o[9], o[10], o[11] = theta, lam_meas, (lam if on else 1.0), veff, m_d, (p0 if on else p_amb)
             o[12], o[13], o[14], o[15], o[16] = fuel_q, fuel_a, fuel, cur, u_oc - cur * r_int

@@ -131,9 +131,8 @@ class PhysicsPlant:
             if _kernel.HAVE_NUMBA:
                 self.backend = "numba"
                 self._tabs = _kernel.pack(veh)
-                self._kout = (np.zeros((self.B, 13)), np.zeros((self.B, 6), bool), np.zeros(self.B, np.int64))
                 self._ptabs = _kernel.pack_post(veh)
-                self._pout = np.zeros((self.B, len(_kernel.POST_COLS)))
+                self._npost = len(_kernel.POST_COLS)
                 self._pcol = {name: i for i, name in enumerate(_kernel.POST_COLS)}
                 self._zeros = np.zeros(self.B)
             elif backend == "numba":
@@ -185,7 +184,7 @@ class PhysicsPlant:
         v = self._arr(speed_mps, "speed_mps")
         a = self._arr(accel_mps2, "accel_mps2")
         p_req = self._arr(p_bat_req_kw, "p_bat_req_kw")
-        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(a)) and np.all(np.isfinite(p_req))):
+        if not np.isfinite(v.sum() + a.sum() + p_req.sum()):
             raise PhevcalError("non-finite plant input", channel="speed_mps/accel_mps2/p_bat_req_kw",
                                fix="pass finite numbers")
         # --- road load and the four modes (as road_load.wheel_demand)
@@ -201,14 +200,15 @@ class PhysicsPlant:
         if self.backend == "numba":
             eta = veh.driveline.gear_efficiency_frac
             t_sh = np.where(t_w > 0, t_w / eta, t_w * eta)
-            of, ob, oi = self._kout
+            # fresh buffers every step: the outputs are views of them (no copies)
+            of, ob, oi = np.empty((13, B)), np.empty((6, B), bool), np.empty(B, np.int64)
             _kernel.solve_modes(ww, t_sh, p_req, st.soc_frac, np.full(B, -1, np.int64) if req is None else req,
                                    *self._tabs, of, ob, oi)
-            k = oi.copy()
-            op = {name: of[:, i].copy() for i, name in enumerate(_KERNEL_COLS)}
-            op["feasible"] = ob[:, 0].copy()
-            flags = {"engine": ob[:, 1].copy(), "mg1": ob[:, 2].copy(), "mg2": ob[:, 3].copy(), "battery": ob[:, 4].copy()}
-            denied = ob[:, 5].copy()
+            k = oi
+            op = {name: of[i] for i, name in enumerate(_KERNEL_COLS)}
+            op["feasible"] = ob[0]
+            flags = {"engine": ob[1], "mg1": ob[2], "mg2": ob[3], "battery": ob[4]}
+            denied = ob[5]
         else:
             r = solve_for_battery_power(veh, ww[:, None], t_w[:, None], p_req[:, None], ALL_MODES,
                                         soc_frac=st.soc_frac[:, None])
@@ -262,7 +262,7 @@ class PhysicsPlant:
             loss = 0.0
         tc, ta = st.coolant_temp_c, st.ambient_temp_c
         if self.backend == "numba":
-            o = self._pout
+            o = np.empty((self._npost, B))
             z = self._zeros
             if eff is None:
                 lossv, fe, qe = z, z, z
@@ -274,20 +274,20 @@ class PhysicsPlant:
                                  st.soc_frac, st.coolant_temp_c, st.oil_temp_c, st.ambient_temp_c, st.exhaust_temp_c,
                                  st.intake_press_kpa, *self._ptabs, o)
             c = self._pcol
-            mv = {kk: o[:, c[kk]].copy() for kk in ("intake_press_kpa", "exhaust_press_kpa", "throttle_air_gps",
+            mv = {kk: o[c[kk]] for kk in ("intake_press_kpa", "exhaust_press_kpa", "throttle_air_gps",
                                                     "egr_flow_gps", "cyl_air_gps", "egr_valve_frac", "throttle_deg",
                                                     "lambda_ratio", "lambda_cmd", "vol_eff_frac", "boost_press_kpa")}
-            fuel_q, fuel_d, fuel_a, fuel = (o[:, c[kk]].copy() for kk in
+            fuel_q, fuel_d, fuel_a, fuel = (o[c[kk]] for kk in
                                             ("fuel_rate_q_gps", "fuel_rate_d_gps", "fuel_rate_a_gps", "fuel_rate_gps"))
-            cur, u_term, soc = o[:, c["bat_current_a"]].copy(), o[:, c["bat_voltage_v"]].copy(), o[:, c["soc_frac"]].copy()
-            tc_new, to_new, t_exh = o[:, c["coolant_temp_c"]].copy(), o[:, c["oil_temp_c"]].copy(), o[:, c["exhaust_temp_c"]].copy()
-            egr_t = o[:, c["egr_temp_c"]].copy()
-            q_exh, q_rad, q_cab, q_conv, q_net = (o[:, c[kk]].copy() for kk in ("q_exh_kw", "q_rad_kw", "q_cab_kw",
+            cur, u_term, soc = o[c["bat_current_a"]], o[c["bat_voltage_v"]], o[c["soc_frac"]]
+            tc_new, to_new, t_exh = o[c["coolant_temp_c"]], o[c["oil_temp_c"]], o[c["exhaust_temp_c"]]
+            egr_t = o[c["egr_temp_c"]]
+            q_exh, q_rad, q_cab, q_conv, q_net = (o[c[kk]] for kk in ("q_exh_kw", "q_rad_kw", "q_cab_kw",
                                                                                "q_conv_kw", "q_net_kw"))
-            spark, inj, vt, p_oil = (o[:, c[kk]].copy() for kk in ("spark_adv_deg", "inj_timing_deg", "valve_timing_deg",
+            spark, inj, vt, p_oil = (o[c[kk]] for kk in ("spark_adv_deg", "inj_timing_deg", "valve_timing_deg",
                                                                   "oil_press_kpa"))
-            bat_short = o[:, c["bat_short"]] > 0.5
-            t_max = o[:, c["t_max_nm"]].copy()
+            bat_short = o[c["bat_short"]] > 0.5
+            t_max = o[c["t_max_nm"]]
             t_ind = t_e + lossv
         else:
             t_ind = t_e + loss

@@ -67,13 +67,13 @@ def _evaluate_kernel(veh, v, p, soc, dem, aux_kw):
     eta = veh.driveline.gear_efficiency_frac
     tw = dem["torque_nm"].reshape(-1)
     t_sh = np.where(tw > 0, tw / eta, tw * eta)
-    of, ob, oi = np.empty((n, 13)), np.empty((n, 6), bool), np.empty(n, np.int64)
+    of, ob, oi = np.empty((13, n)), np.empty((6, n), bool), np.empty(n, np.int64)
     _kernel.solve_modes(np.ascontiguousarray(dem["wheel_speed_radps"].reshape(-1)), t_sh,
                         np.ascontiguousarray(p.reshape(-1)), np.ascontiguousarray(soc.reshape(-1)),
                         np.full(n, -1, np.int64), *cache[key], of, ob, oi)
-    sel = {name: of[:, i].reshape(shape) for i, name in enumerate(_KCOLS)}
+    sel = {name: of[i].reshape(shape) for i, name in enumerate(_KCOLS)}
     mode = oi.reshape(shape)
-    sel["feasible"] = ob[:, 0].reshape(shape)
+    sel["feasible"] = ob[0].reshape(shape)
     sel["mode"] = mode
     sel["eng_on"] = mode != 0
     sel["clutch_s1"], sel["clutch_s2"] = S1[mode], S2[mode]
