@@ -45,6 +45,7 @@ class SearchConfig:
     xgb_trees: int = 80
     xgb_depth: int = 3
     xgb_max_rows: int = 20000
+    xgb_folds: int = 4              # groups of whole tests for the structured-share estimate
     seed: int = 0
     library: LibraryConfig = field(default_factory=LibraryConfig)
 
@@ -86,15 +87,21 @@ def drivers(td: TargetData, signals: list[str], cfg: SearchConfig = SearchConfig
 
     sse = tot = 0.0
     if len(tests) >= 2:
-        for h in tests:
-            X = np.concatenate([Xs[t] for t in tests if t != h])
-            y = np.concatenate([ys[t] for t in tests if t != h])
-            if len(y) < 10 or len(ys[h]) == 0:
+        # whole tests held out together, at most xgb_folds groups (round robin over the tests)
+        k = min(len(tests), cfg.xgb_folds)
+        groups = [tests[i::k] for i in range(k)]
+        for hold in groups:
+            X = np.concatenate([Xs[t] for t in tests if t not in hold])
+            y = np.concatenate([ys[t] for t in tests if t not in hold])
+            if len(y) < 10:
                 continue
             m = model().fit(*cap(X, y))
-            e = ys[h] - m.predict(Xs[h])
-            sse += float(e @ e)
-            tot += float(ys[h] @ ys[h])
+            for h in hold:
+                if len(ys[h]) == 0:
+                    continue
+                e = ys[h] - m.predict(Xs[h])
+                sse += float(e @ e)
+                tot += float(ys[h] @ ys[h])
     share = max(0.0, 1.0 - sse / tot) if tot > 0 else 0.0
     X = np.concatenate([Xs[t] for t in tests])
     y = np.concatenate([ys[t] for t in tests])
