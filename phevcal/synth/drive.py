@@ -165,14 +165,16 @@ def drive_batch(tests: list[DynoTest], *, truth_seed: int = 0, vehicle="paper_ph
 
     # ---- effects: structure for all, each undeclared effect for the tests that carry it
     eff_list = [NamedEffect(e, f"builtin:{e.name}") for e in structure]
-    seen = []
+    seen, wrapped = [], {}
     for t in tests:
         for e in t.effects:
             if not any(e is x for x in seen):
                 seen.append(e)
+                wrapped[id(e)] = load_effect(e)   # specs/callables -> NamedEffect (errors named)
     for e in seen:
         mask = [any(e is x for x in t.effects) for t in tests]
-        eff_list.append(e if all(mask) else _Masked(e, mask))
+        w = wrapped[id(e)]
+        eff_list.append(w if all(mask) else _Masked(w, mask))
     for e in eff_list:
         e.reset()
 
@@ -255,7 +257,7 @@ def drive_batch(tests: list[DynoTest], *, truth_seed: int = 0, vehicle="paper_ph
                       "oil_temp_c": float(t_oil0[j]), "ambient_temp_c": float(amb[j]), "soc_frac": float(soc0[j])},
             "soc_target_frac": rb.soc_target_frac,
             "controller": {"name": "rule_based", "params": rb.params},
-            "effects": [e.name for e in t.effects],
+            "effects": [wrapped[id(e)].name for e in t.effects],
             "truth": {"source": truth_src, "deviations": drawn, "structure": structure_rec},
             "sensors": sensor_src,
             "channels_not_modelled": missing,
