@@ -255,3 +255,26 @@ def test_bad_inputs_and_state_restore(veh):
     import pickle
     q = pickle.loads(pickle.dumps(p))
     assert q.step(9.0, -0.3, 2.0) == p.step(9.0, -0.3, 2.0)
+
+
+@pytest.mark.parametrize("name,n", [("wltc", 600), ("us06", 150)])
+def test_power_balance_every_step(veh, name, n):
+    """Shaft: P_dem = P_ICE + P_MG1,mech + P_MG2,mech + unmet - brake/eta; bus: P_bat = P_MG1,el + P_MG2,el + aux."""
+    cyc = load_cycle(name)
+    p = PhysicsPlant(veh)
+    p.reset(soc_frac=0.34, coolant_temp_c=90.0, ambient_temp_c=25.0)
+    eta = veh.driveline.gear_efficiency_frac
+    k = math.pi / 30 / 1000
+    starts = 0
+    for o in drive(p, veh, cyc, n):
+        d = o["demand_power_kw"]
+        shaft = d / eta if d > 0 else d * eta
+        mech = (o["eng_power_kw"] + o["gen_torque_nm"] * o["gen_speed_rpm"] * k
+                + o["mot_torque_nm"] * o["mot_speed_rpm"] * k + o["unmet_power_kw"] - o["brake_power_kw"] / eta)
+        assert mech == pytest.approx(shaft, abs=1e-6)
+        start_kw = veh.engine.start_energy_kj if o["t_since_engine_start_s"] == 0 else 0.0
+        starts += start_kw > 0
+        assert o["bat_power_kw"] == pytest.approx(o["mot_power_kw"] + o["gen_power_kw"] + veh.aux_load_kw + start_kw,
+                                                  abs=1e-9)
+        assert o["mot_power_kw"] >= o["mot_torque_nm"] * o["mot_speed_rpm"] * k - 1e-9  # losses >= 0
+    assert starts > 0
