@@ -108,3 +108,32 @@ def test_bad_parameters_are_named():
         RuleBasedController(None, params={"engine_on": {"cs_demand_off_kw": 99.0}})
     with pytest.raises(PhevcalError, match="soc_frac"):
         RuleBasedController(None).reset().act({"demand_power_kw": 1.0, "veh_speed_mps": 1.0})
+
+
+def test_closed_loop_on_the_physics_plant_is_charge_sustaining():
+    """NEDC at 1 s on the nominal PhysicsPlant, batched: CS from 0.34 holds SOC, CD from 0.60 burns less."""
+    from phevcal.cycles import load_cycle
+    from phevcal.physics.plant import PhysicsPlant
+    from phevcal.physics.road_load import wheel_demand
+    from phevcal.vehicles import load_vehicle
+
+    veh = load_vehicle("paper_phev")
+    cyc = load_cycle("nedc")
+    v, a = cyc.speed_mps, np.gradient(cyc.speed_mps, cyc.time_s)
+    dem = wheel_demand(veh, v, a)["power_kw"]
+    soc0 = np.array([0.34, 0.60])
+    plant = PhysicsPlant(veh, dt_s=1.0, batch=2)
+    plant.reset(soc_frac=soc0, coolant_temp_c=90.0, ambient_temp_c=25.0)
+    rb = RuleBasedController(veh, dt_s=1.0).reset(soc_target_frac=0.34)
+    soc, fuel, unmet = soc0.copy(), np.zeros(2), 0.0
+    for k in range(v.size):
+        p_bat, mode = rb.act(dict(veh_speed_mps=np.full(2, v[k]), accel_mps2=np.full(2, a[k]),
+                                  demand_power_kw=np.full(2, dem[k]), soc_frac=soc, coolant_temp_c=np.full(2, 90.0)))
+        out = plant.step(np.full(2, v[k]), np.full(2, a[k]), p_bat, mode)
+        soc, fuel = out["soc_frac"], fuel + out["fuel_rate_gps"]
+        unmet = max(unmet, float(np.max(out["unmet_power_kw"])))
+    l100 = fuel / 745.0 / cyc.distance_km * 100
+    assert abs(soc[0] - 0.34) < 0.02                  # charge sustaining
+    assert 3.5 < l100[0] < 8.0
+    assert soc[1] < 0.60 - 0.02 and l100[1] < 0.5 * l100[0]   # charge depleting drives mostly electric
+    assert unmet < 1.0
