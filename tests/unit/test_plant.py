@@ -278,3 +278,19 @@ def test_power_balance_every_step(veh, name, n):
                                                   abs=1e-9)
         assert o["mot_power_kw"] >= o["mot_torque_nm"] * o["mot_speed_rpm"] * k - 1e-9  # losses >= 0
     assert starts > 0
+
+
+def test_plant_coolant_follows_eq10(veh):
+    from phevcal.physics import thermal
+    cyc = load_cycle("nedc")
+    p = PhysicsPlant(veh)
+    p.reset(soc_frac=0.34, coolant_temp_c=15.0, ambient_temp_c=15.0)
+    outs = drive(p, veh, cyc, 400)
+    th = veh.engine.thermal
+    prev = 15.0
+    for o in outs:
+        dot = thermal.coolant_temp_dot_c_per_s(th, fuel_gps=o["fuel_rate_gps"], lhv_kj_per_g=veh.engine.mvm.lhv_kj_per_g,
+                                               eng_power_kw=o["eng_power_kw"], coolant_temp_c=prev, ambient_temp_c=15.0)
+        assert o["coolant_temp_c"] - prev == pytest.approx(float(dot) * 1.0, abs=1e-9)
+        prev = o["coolant_temp_c"]
+    assert prev > 40.0
