@@ -16,6 +16,9 @@ What a spec may name:
 * a *factory*: a class, or a callable whose parameters are all keyword/optional; it is called
   with the ``key=value`` arguments given for it (``--effect-arg``) and must return an effect.
 
+A bare name (no ``:``) is looked up among installed entry points of the group
+``phevcal.effects`` (``[project.entry-points."phevcal.effects"] name = "pkg.mod:callable"``).
+
 Values of ``key=value`` arguments are read as JSON when they parse (numbers, booleans, lists),
 else as strings.
 """
@@ -68,10 +71,24 @@ def parse_effect_args(items: list[str] | None, n_effects: int) -> list[dict]:
     return out
 
 
+ENTRY_POINT_GROUP = "phevcal.effects"
+
+
+def _entry_points():
+    from importlib.metadata import entry_points
+    return entry_points(group=ENTRY_POINT_GROUP)
+
+
 def _import_target(spec: str):
     mod_name, sep, attr = spec.partition(":")
+    if not sep and spec:
+        # a bare name: an installed package's entry point in the group "phevcal.effects"
+        for ep in _entry_points():
+            if ep.name == spec:
+                return _import_target(ep.value)
     if not sep or not mod_name or not attr:
-        raise PhevcalError(f"effect plug-in '{spec}' lacks ':callable'", channel="--effect", fix=_FIX_SPEC)
+        raise PhevcalError(f"effect plug-in '{spec}' lacks ':callable' and is no installed "
+                           f"'{ENTRY_POINT_GROUP}' entry point", channel="--effect", fix=_FIX_SPEC)
     if mod_name.endswith(".py") or "/" in mod_name or "\\" in mod_name:
         path = Path(mod_name)
         if not path.is_file():

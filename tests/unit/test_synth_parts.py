@@ -55,6 +55,17 @@ def test_module_spec_from_working_directory(monkeypatch):
     assert e(state())["fuel_rate_gps"] == pytest.approx(0.5)
 
 
+def test_entry_point_name(monkeypatch):
+    from importlib.metadata import EntryPoint
+
+    import phevcal.synth.plugins as pl
+    eps = [EntryPoint(name="bigstart", value=f"{EFF}:big_post_start_enrichment", group=pl.ENTRY_POINT_GROUP)]
+    monkeypatch.setattr(pl, "_entry_points", lambda: eps)
+    assert load_effect("bigstart")(state())["fuel_rate_gps"] == pytest.approx(0.5)
+    with pytest.raises(PhevcalError, match="entry point"):
+        load_effect("smallstart")
+
+
 @pytest.mark.parametrize("spec,match", [
     ("no_colon_here", "lacks ':callable'"),
     ("phevcal_no_such_module_xyz:f", "cannot be imported"),
