@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import typer
@@ -54,15 +56,19 @@ def command(
     cfg = SilConfig(plant=plant, strategy=strategy, cycle=cycle, bus=bus, realtime=realtime, speedup=speedup,
                     dbc=str(dbc) if dbc else None, timeout_s=timeout_s, max_steps=max_steps, drop_frac=drop_frac,
                     delay_frac=delay_frac, delay_s=delay_s, kill_at_step=kill_at_step, seed=seed)
-    res = run_sil(cfg, log=log)
-    off = q = None
-    if reference:
-        p = res["plant"]
-        off = ref.offline(p, strategy, res["t"], res["v"], res["a"], res["dist"])
-        q = ref.quantised(p, strategy, res["t"], res["v"], res["a"], res["dist"], Codec(load_dbc(cfg.dbc)), plant)
-    root = out or (artifacts_root() / "sil")
-    doc = R.build(res, offline_rec=off, quantised_rec=q, run_id=R.run_id_for(res["cfg"]))
-    run_dir = R.write(doc, root, res["controller_log"])
+    work = Path(tempfile.mkdtemp(prefix="phevcal-sil-run-"))
+    try:
+        res = run_sil(cfg, log=log, workdir=work)
+        off = q = None
+        if reference:
+            p = res["plant"]
+            off = ref.offline(p, strategy, res["t"], res["v"], res["a"], res["dist"])
+            q = ref.quantised(p, strategy, res["t"], res["v"], res["a"], res["dist"], Codec(load_dbc(cfg.dbc)), plant)
+        root = out or (artifacts_root() / "sil")
+        doc = R.build(res, offline_rec=off, quantised_rec=q, run_id=R.run_id_for(res["cfg"]))
+        run_dir = R.write(doc, root, res["controller_log"])
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
     _track(doc, run_dir)
     summary = {k: v for k, v in doc.items() if k != "trajectory"}
     summary["run_dir"] = str(run_dir)

@@ -63,8 +63,8 @@ def test_lockstep_equals_in_process(tmp_path, short_cycle, strategy, bus):
 
 def test_sil_differs_when_the_strategy_differs(tmp_path, short_cycle):
     """The comparison can fail: a different strategy in the controller gives a different run."""
-    a = _doc(_sil(tmp_path, "--strategy", "ecms:0.6", "--cycle", str(short_cycle)))[1]
-    b = _doc(_sil(tmp_path, "--strategy", "ecms:1.9", "--cycle", str(short_cycle)))[1]
+    a = _doc(_sil(tmp_path, "--strategy", "ecms:0.6", "--cycle", str(short_cycle), "--bus", "virtual:d1"))[1]
+    b = _doc(_sil(tmp_path, "--strategy", "ecms:1.9", "--cycle", str(short_cycle), "--bus", "virtual:d2"))[1]
     assert abs(a["result"]["soc_final_frac"] - b["result"]["soc_final_frac"]) > 1e-3
 
 
