@@ -172,9 +172,12 @@ if HAVE_NUMBA:
                     pe0 = (p_mot_ev + p[P_AUX] - preq) / p[P_ETA]
                 else:
                     pe0 = tdem * ww / 1000.0 - (e * p[P_ETA] if e > 0 else e / p[P_ETA])
-                _resolve(m, ww, tdem, pe0, soc, p, ab, gf, zf, gw, yw, go, yo, gml, zml, gme, yme, ggl, zgl,
-                         gge, yge, gocv, yocv, grd, yrd, False, scratch)
-                pe1 = pe0 + (scratch[9] - preq)
+                if m == 0:  # EV does not depend on the engine request: no first pass
+                    pe1 = pe0
+                else:
+                    _resolve(m, ww, tdem, pe0, soc, p, ab, gf, zf, gw, yw, go, yo, gml, zml, gme, yme, ggl, zgl,
+                             gge, yge, gocv, yocv, grd, yrd, False, scratch)
+                    pe1 = pe0 + (scratch[9] - preq)
                 f1, f2, f3, f4 = _resolve(m, ww, tdem, pe1, soc, p, ab, gf, zf, gw, yw, go, yo, gml, zml, gme, yme,
                                           ggl, zgl, gge, yge, gocv, yocv, grd, yrd, True, res[m])
                 feas = f1 and f2 and f3 and f4
