@@ -33,8 +33,6 @@ ML_OPSET = 3
 
 
 def _meta(model, d: dict):
-    import onnx
-
     for k, v in d.items():
         p = model.metadata_props.add()
         p.key, p.value = k, v if isinstance(v, str) else json.dumps(v)

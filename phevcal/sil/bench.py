@@ -33,7 +33,7 @@ import can
 import numpy as np
 
 from phevcal.errors import PhevcalError
-from phevcal.sil.dbc import Codec, Command, load_dbc, quantise_state
+from phevcal.sil.dbc import Codec, Command, load_dbc
 from phevcal.sil.strategies import RuleBasedStrategy, make_strategy, plant_vehicle
 
 SRC_CONTROLLER, SRC_FALLBACK = 0, 1

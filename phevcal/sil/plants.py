@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from phevcal.errors import PhevcalError
 from phevcal.hashing import sha256_json
 
 SOC0_FRAC = 0.34  # the paper's HIL: initial and target SOC 34 %, coolant 90 degC (Section 4.1)
