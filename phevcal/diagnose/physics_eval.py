@@ -7,7 +7,8 @@ exactly where the plant adds it (docs/CONTRACTS.md, effects):
 * **fuel** — model fuel rate at the logged engine speed and torque: the residual room's replay
   (``phevcal.residual.replay``, m^a of Eq. 11) when it is installed, else the quasi-static map
   m^q (``EngineMap.fuel_rate_gps``). ``fuel_rate_gps`` effects add to it while the engine runs.
-  The effect-state signal ``fuel_rate_gps`` is the model's value before effects (as in the plant).
+  The effect-state signal ``fuel_rate_gps`` is the quasi-static m^q before effects, as the plant
+  hands it to its effects.
 * **electrical** — model battery power from the logged machine operating points
   (``MachineMap.elec_power_kw`` of MG1 and MG2) plus the vehicle's declared auxiliary load and
   the engine's start energy on the step it starts (as the plant draws it);
@@ -102,16 +103,21 @@ def _aux_kw(vehicle) -> float:
     return 0.0
 
 
-def _model_fuel(vehicle, logged: pd.DataFrame, sig: pd.DataFrame, dt_s: float, start: dict) -> tuple[np.ndarray, str]:
+def _model_fuel(vehicle, logged: pd.DataFrame, sig: pd.DataFrame, dt_s: float, start: dict):
+    """(model fuel m^a, how, effect-state fuel): the plant hands effects the quasi-static m^q as
+    ``fuel_rate_gps`` (before effects) and reports m^a (Eq. 11) plus the effects."""
+    on = sig["eng_on"].to_numpy()
     try:  # the residual room's replay of the full physics (m^a), when installed
         from phevcal.residual.replay import replay
         sim = replay(vehicle, logged, dt_s=dt_s, start=start)
-        return sim["fuel_a_gps"].to_numpy(float) * sig["eng_on"].to_numpy(), "physics replay m^a (Eq. 11)"
+        return (sim["fuel_a_gps"].to_numpy(float) * on, "physics replay m^a (Eq. 11)",
+                sim["fuel_q_gps"].to_numpy(float) * on)
     except ImportError:
         pass
     em = vehicle.engine_map
     q = np.asarray(em.fuel_rate_gps(sig["eng_speed_rpm"].to_numpy(), np.maximum(sig["eng_torque_nm"].to_numpy(), 0.0)), float)
-    return np.where(sig["eng_on"].to_numpy() > 0, q, 0.0), "quasi-static map m^q"
+    q = np.where(on > 0, q, 0.0)
+    return q, "quasi-static map m^q", q
 
 
 def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant", "electrical"),
@@ -148,7 +154,8 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
         b = {}
         if "fuel" in targets and fuel_ok:
             if fuel_model is not None:
-                b["fuel"] = (np.asarray(fuel_model(logged, sig), float), "user fuel model")
+                mf = np.asarray(fuel_model(logged, sig), float)
+                b["fuel"] = (mf, "user fuel model", mf)
             else:
                 st = {"coolant_temp_c": float(logged["coolant_temp_c"].iloc[0]) if "coolant_temp_c" in logged else 20.0}
                 b["fuel"] = _model_fuel(vehicle, logged, sig, dt_s, st)
@@ -159,7 +166,7 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
             # the plant draws the engine's start energy from the battery on the step it starts
             e_start = float(getattr(getattr(vehicle, "engine", None), "start_energy_kj", 0.0) or 0.0)
             p = p + np.where(sig["t_since_engine_start_s"].to_numpy() == 0.0, e_start / dt_s, 0.0)
-            b["electrical"] = (np.asarray(p, float), "machine maps + declared auxiliary load")
+            b["electrical"] = (np.asarray(p, float), "machine maps + declared auxiliary load + start energy", None)
         base[tid] = b
     for t in targets:
         have = all(t in b for b in base.values())
@@ -192,7 +199,7 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
                 model0 = base[tid][target][0]
                 g = sig.copy()
                 if target == "fuel":
-                    g["fuel_rate_gps"] = model0           # effect-state: fuel before effects
+                    g["fuel_rate_gps"] = base[tid][target][2]   # effect-state: m^q before effects, as the plant
                     measured = logged["fuel_rate_gps"].to_numpy(float)
                     mask = g["eng_on"].to_numpy()
                 else:
@@ -244,12 +251,9 @@ def _coolant(vehicle, prepared, effects, dt_s, fit, heldout) -> TargetData:
         on = g["eng_on"].to_numpy() > 0
         # the plant's waste heat comes from the fuel it burns: m^a plus the fuel effects
         # (the replay's fuel_a_gps already holds them); the effect-state fuel is before effects
-        g["fuel_rate_gps"] = sim["fuel_a_gps"].to_numpy(float)
+        g["fuel_rate_gps"] = sim["fuel_q_gps"].to_numpy(float) * on   # effect-state fuel: m^q, as the plant
         amb = g["ambient_temp_c"].to_numpy(float) if "ambient_temp_c" in g else np.full(len(g), 25.0)
         data = {c: g[c].to_numpy(float) for c in g.columns}
-        fuel_eff = sum((e.series(data, dt_s) for e in effects if e.target == "fuel_rate_gps"), np.zeros(len(g)))
-        g["fuel_rate_gps"] = np.maximum(g["fuel_rate_gps"].to_numpy(float) - fuel_eff, 0.0)
-        data["fuel_rate_gps"] = g["fuel_rate_gps"].to_numpy(float)
         data["coolant_temp_c"] = t0
         heat_eff = sum((e.series(data, dt_s) for e in effects if e.target == "coolant_heat_kw"), np.zeros(len(g)))
         p_kw = g["eng_power_kw"].to_numpy(float)
