@@ -120,3 +120,22 @@ def test_bad_terms():
     e = DeclaredEffect("a", "elec_load_kw", terms=[Term("nope", "linear", coef=1.0)])
     with pytest.raises(PhevcalError, match="nope"):
         e(_state())
+
+
+def test_plugs_into_the_physics_plant_batched():
+    from phevcal.physics.plant import PhysicsPlant
+    from phevcal.vehicles import load_vehicle
+    veh = load_vehicle("paper_phev")
+    load = DeclaredEffect("accessory", "elec_load_kw", terms=[Term("", "constant", coef=1.5, unit="kW")])
+    heat = DeclaredEffect("thermostat", "coolant_heat_kw",
+                          terms=[Term("coolant_temp_c", "hinge_above", {"knot": 80.0}, coef=-2.0)])
+    outs = []
+    for effects in ([], [DeclaredEffect.from_json(load.to_json()), DeclaredEffect.from_json(heat.to_json())]):
+        p = PhysicsPlant(veh, dt_s=1.0, effects=effects, batch=3)
+        p.reset(soc_frac=np.full(3, 0.34), coolant_temp_c=np.full(3, 90.0), ambient_temp_c=np.full(3, 25.0))
+        outs.append(p.step(np.full(3, 10.0), np.zeros(3), np.full(3, 5.0)))
+    dp = np.asarray(outs[1]["bat_power_kw"]) - np.asarray(outs[0]["bat_power_kw"])
+    np.testing.assert_allclose(dp, 1.5, atol=0.05)          # the load is drawn from the battery
+    cap = veh.engine.thermal.mass_kg * veh.engine.thermal.cp_kj_per_kgk
+    dt_c = np.asarray(outs[1]["coolant_temp_c"]) - np.asarray(outs[0]["coolant_temp_c"])
+    np.testing.assert_allclose(dt_c, -2.0 * 10.0 / cap, rtol=0.05)   # -20 kW for one second
