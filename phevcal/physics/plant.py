@@ -342,15 +342,17 @@ class PhysicsPlant:
         violation = (flags["engine"] | flags["mg1"] | flags["mg2"] | flags["battery"] | soc_bad | bat_short
                      | (eng_on & (t_ind > t_max + 1e-6)))
         mode_changed = changed
-        new = PlantState(time_s=st.time_s + dt, soc_frac=soc, coolant_temp_c=tc_new, oil_temp_c=to_new,
-                         ambient_temp_c=ta, exhaust_temp_c=t_exh, intake_press_kpa=mv["intake_press_kpa"],
-                         eng_on=eng_on, mode=mode, t_since_engine_start_s=t_start, t_since_engine_stop_s=t_stop,
-                         t_since_mode_change_s=t_mode, n_engine_starts=st.n_engine_starts + started,
+        # the state owns its arrays: a caller changing an output in place cannot change the plant
+        new = PlantState(time_s=st.time_s + dt, soc_frac=soc.copy(), coolant_temp_c=tc_new.copy(),
+                         oil_temp_c=to_new.copy(), ambient_temp_c=ta, exhaust_temp_c=t_exh.copy(),
+                         intake_press_kpa=mv["intake_press_kpa"].copy(), eng_on=eng_on.copy(), mode=mode.copy(),
+                         t_since_engine_start_s=t_start.copy(), t_since_engine_stop_s=t_stop.copy(),
+                         t_since_mode_change_s=t_mode.copy(), n_engine_starts=st.n_engine_starts + started,
                          n_mode_changes=st.n_mode_changes + mode_changed, fuel_used_g=st.fuel_used_g + fuel * dt,
-                         distance_m=st.distance_m + v * dt, bat_current_a=cur)
+                         distance_m=st.distance_m + v * dt, bat_current_a=cur.copy())
         self._state = new
         out = {
-            "time_s": st.time_s, "veh_speed_mps": v, "accel_mps2": a, "ambient_temp_c": ta,
+            "time_s": st.time_s.copy(), "veh_speed_mps": v, "accel_mps2": a, "ambient_temp_c": ta.copy(),
             "eng_speed_rpm": s_e, "eng_torque_cmd_nm": t_e, "eng_torque_nm": t_e, "throttle_deg": mv["throttle_deg"],
             "spark_adv_deg": spark, "inj_timing_deg": inj, "egr_valve_frac": mv["egr_valve_frac"],
             "valve_timing_deg": vt, "lambda_ratio": mv["lambda_ratio"], "intake_press_kpa": mv["intake_press_kpa"],

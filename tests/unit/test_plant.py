@@ -294,3 +294,20 @@ def test_plant_coolant_follows_eq10(veh):
         assert o["coolant_temp_c"] - prev == pytest.approx(float(dot) * 1.0, abs=1e-9)
         prev = o["coolant_temp_c"]
     assert prev > 15.0 and any(o["eng_on"] for o in outs)  # (urban NEDC is mostly EV: a slow warm-up)
+
+
+def test_outputs_do_not_alias_the_state(veh):
+    runs = []
+    for mutate in (False, True):
+        p = PhysicsPlant(veh, batch=2)
+        p.reset(soc_frac=0.4, coolant_temp_c=50.0, ambient_temp_c=10.0)
+        outs = []
+        for k in range(5):
+            o = p.step(np.array([10.0, 20.0]), np.array([0.5, 0.0]), np.array([-5.0, 5.0]))
+            outs.append(o["soc_frac"].copy())
+            if mutate:
+                for v in o.values():
+                    if v.flags.writeable:
+                        v[...] = 0  # a careless caller
+        runs.append(np.array(outs))
+    np.testing.assert_array_equal(runs[0], runs[1])
