@@ -59,6 +59,18 @@ def command(
             if res["effects"]:
                 written = stage.write_plant(out, run_id=run_id)
                 st.log_artifact(run_id, "plant", written["path"], written["content_hash"])
+            from phevcal.atomic import atomic_dir
+            from phevcal.diagnose.figures import residual_figures
+            from phevcal.paths import artifacts_root
+            fig_dir = artifacts_root() / "reports" / "diagnose" / f"run{run_id}"
+            n = 1
+            while fig_dir.exists():  # another store under the same artifacts root used this id
+                n += 1
+                fig_dir = artifacts_root() / "reports" / "diagnose" / f"run{run_id}-{n}"
+            with atomic_dir(fig_dir) as tmp:
+                figs = [str(fig_dir / Path(f).name) for f in residual_figures(res["tds_before"], res["tds_after"], tmp)]
+            for f in figs:
+                st.log_artifact(run_id, "figure", f)
             for e in res["errors"]:
                 st.log_metric(run_id, f"{e['target']}/{e['test']}/{e['stage']}/{e['model']}/mae", e["mae"])
                 st.log_metric(run_id, f"{e['target']}/{e['test']}/{e['stage']}/{e['model']}/mse", e["mse"])
@@ -77,6 +89,7 @@ def command(
         "effects": [stage.effect_record(e) for e in res["effects"]],
         "errors": [{k: v for k, v in e.items() if k != "n"} for e in res["errors"]],
         "history": [{k: v for k, v in h.items() if k != "errors"} for h in res["history"]],
+        "figures": figs,
         "hybrid": "not refit: the plant's residual models are carried over unchanged "
                   "(refit them on the new physics with 'phevcal fit-residual')",
     }
@@ -100,6 +113,10 @@ def command(
         for e in o["errors"]:
             typer.echo(f"{e['target']:10s} {e['test'][:28]:28s} {e['split']:8s} {e['stage']:6s} {_fmt(e['mae']):>10s} "
                        f"{_fmt(e['mse']):>10s} {_fmt(e['mre'], 3):>8s} {e['unit']}")
+        for t, s in o["residual_after"].items():
+            typer.echo(f"  left for a learned correction, {t}: {_fmt(s.get('energy_left_share'), 3)} of the residual "
+                       f"energy, structured share {_fmt(s.get('structured_share'), 3)}")
+        typer.echo(f"figures: {', '.join(o['figures'])}")
         if o["plant"]:
             typer.echo(f"plant written: {o['plant']['name']}@{o['plant']['version']} ({o['plant']['path']})")
         else:

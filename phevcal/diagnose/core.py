@@ -258,5 +258,14 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
                 break
     added = [it["effect"] for t in TARGETS for it in found[t]]
     errors = _errors(before, "before") + _errors(tds, "after")
+    # what is left for a learned correction: the structure of the residual after the effects
+    from phevcal.diagnose.library import available_signals
+    from phevcal.diagnose.search import drivers
+    after = {}
+    for t, td in tds.items():
+        sigs = available_signals({k: td.frames[k] for k in td.fit_tests}, exclude=set(td.exclude))
+        after[t] = structure(td, drivers(td, sigs, cfg.search))
+        b = summaries.get(t, {})
+        after[t]["energy_left_share"] = (after[t]["rms"] ** 2 / b["rms"] ** 2) if b.get("rms") else None
     return {"effects": added, "summaries": summaries, "errors": errors, "history": history,
-            "residual_after": {t: structure(td) for t, td in tds.items()}, "tds_before": before, "tds_after": tds}
+            "residual_after": after, "tds_before": before, "tds_after": tds}

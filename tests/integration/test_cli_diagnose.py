@@ -140,6 +140,8 @@ def test_heldout_error_halves_and_plant_version_written(planted):
         b, a = _heldout(out, tgt, "before"), _heldout(out, tgt, "after")
         assert a["mae"] < 0.5 * b["mae"], (tgt, b, a)
         assert {"target", "test", "stage", "model", "mae", "mse", "mre", "unit"} <= set(a)
+    assert out["figures"] and all(Path(f).is_file() for f in out["figures"])
+    assert 0 < out["residual_after"]["fuel"]["energy_left_share"] < 0.5
     from phevcal.physics.declared import effects_from_list
     from phevcal.plant.artifact import read_plant
     from phevcal.tracking import Store

@@ -1,0 +1,45 @@
+"""Residual plots before and after the traced effects (matplotlib, Agg, PNG)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def residual_figures(tds_before: dict, tds_after: dict, out_dir) -> list[str]:
+    """One PNG per target: the held-out tests' measured vs physics before/after, and the residual."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for target, tb in tds_before.items():
+        ta = tds_after.get(target)
+        tests = tb.heldout_tests or tb.fit_tests[-1:]
+        fig, axes = plt.subplots(2, len(tests), figsize=(6 * len(tests), 6), squeeze=False, sharex="col")
+        for j, t in enumerate(tests):
+            fb = tb.frames[t]
+            ax = axes[0, j]
+            ax.plot(fb["time_s"], fb["measured"], "k", lw=0.8, label="measured")
+            ax.plot(fb["time_s"], fb["predicted"], "C0", lw=0.8, label="physics before")
+            if ta is not None:
+                fa = ta.frames[t]
+                ax.plot(fa["time_s"], fa["predicted"], "C3", lw=0.8, label="physics after")
+            ax.set_title(f"{target} — {t} (held out)")
+            ax.set_ylabel(tb.error_unit)
+            ax.legend(fontsize=7)
+            ax = axes[1, j]
+            ax.plot(fb["time_s"], fb["measured"] - fb["predicted"], "C0", lw=0.6, label="before")
+            if ta is not None:
+                ax.plot(fa["time_s"], fa["measured"] - fa["predicted"], "C3", lw=0.6, label="after")
+            ax.axhline(0, color="k", lw=0.5)
+            ax.set_xlabel("time_s")
+            ax.set_ylabel(f"measured − physics ({tb.error_unit})")
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        f = out / f"residual_{target}.png"
+        fig.savefig(f, dpi=90)
+        plt.close(fig)
+        files.append(str(f))
+    return files
