@@ -144,7 +144,7 @@ def _train_one(cfg, handle, name, refs, train, save_agent):
         store.close()
     return {"name": name, "path": str(target), "episodes": len(res["curve"]), "train_wall_s": res["wall_s"],
             "env_steps": res["env_steps"], "resumed_from_episode": res["resumed_from"], "config": man["config"],
-            "curve": res["curve"]}
+            "curve": res["curve"], "evaluations": res.get("evals", []), "selected": res.get("selected")}
 
 
 def _start(cfg, handle, name):

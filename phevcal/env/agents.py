@@ -51,8 +51,10 @@ class TrainConfig:
     action_noise_frac: float = 0.1
     train_freq: int = 1
     gradient_steps: int = 1
-    learning_starts_episodes: float = 1.0
+    learning_starts_episodes: float = 1.0   # per env: SB3's uniform-random warm-up (one lockstep round when batched)
     checkpoint_every: int = 10
+    select_best: bool = True   # keep the policy with the best deterministic return on the training cycle
+    reward_scale: float = 10.0
     n_envs: int = 1          # >1: B episodes in lockstep on one batched plant (phevcal.env.batched)
     net_arch: list = field(default_factory=lambda: list(NET_ARCH))
 
@@ -61,7 +63,7 @@ class TrainConfig:
 
 
 def make_env(strategy, plant_handle, cycle_name, *, tau, decision_s=1.0, dt_s=1.0, soc_target_frac=0.34,
-             soc0_spread_frac=0.0):
+             soc0_spread_frac=0.0, reward_scale=10.0):
     from phevcal.cycles import load_cycle
     from phevcal.env.envs import ConventionalRLEnv, RLECMSEnv
     from phevcal.evaluate.rollout import cycle_steps
@@ -72,6 +74,7 @@ def make_env(strategy, plant_handle, cycle_name, *, tau, decision_s=1.0, dt_s=1.
     plant = plant_handle.make(dt_s)
     cls = RLECMSEnv if strategy == "rl-ecms" else ConventionalRLEnv
     kw = dict(soc_target_frac=soc_target_frac, tau=tau, decision_s=decision_s, soc0_spread_frac=soc0_spread_frac,
+              reward_scale=reward_scale,
               candidates=plant_handle.candidates, soc_dot=plant_handle.soc_dot,
               power_feasible=plant_handle.power_feasible)
     if plant_handle.demand_fn is not None:
@@ -90,7 +93,7 @@ def make_vec_env(cfg, plant_handle):
     return BatchedPlantVecEnv(cfg.strategy, plant_handle.make(cfg.dt_s, batch=cfg.n_envs), plant_handle.veh, v, a,
                               n_envs=cfg.n_envs, soc_target_frac=cfg.soc_target_frac, tau=cfg.tau,
                               decision_s=cfg.decision_s, soc0_spread_frac=cfg.soc0_spread_frac,
-                              candidates=plant_handle.candidates, soc_dot=plant_handle.soc_dot,
+                              reward_scale=cfg.reward_scale, candidates=plant_handle.candidates, soc_dot=plant_handle.soc_dot,
                               power_feasible=plant_handle.power_feasible, seed=cfg.seed, **kw)
 
 
@@ -107,7 +110,8 @@ def _td3(env, cfg: TrainConfig):
         noise = VectorizedActionNoise(noise, cfg.n_envs)
     steps_per_ep = int(np.ceil(env.n / env.hold))
     return TD3("MlpPolicy", env, learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size,
-               learning_starts=int(cfg.learning_starts_episodes * steps_per_ep), batch_size=cfg.batch_size,
+               learning_starts=int(cfg.learning_starts_episodes * steps_per_ep * max(1, cfg.n_envs)),
+               batch_size=cfg.batch_size,
                tau=cfg.polyak_tau, gamma=cfg.gamma, train_freq=cfg.train_freq, gradient_steps=cfg.gradient_steps,
                action_noise=noise, policy_delay=cfg.policy_delay, target_policy_noise=cfg.target_policy_noise,
                target_noise_clip=cfg.target_noise_clip, seed=cfg.seed, device="cpu",
@@ -145,7 +149,8 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, max_epis
         env = make_vec_env(cfg, plant_handle)
     else:
         env = make_env(cfg.strategy, plant_handle, cfg.cycle, tau=cfg.tau, decision_s=cfg.decision_s, dt_s=cfg.dt_s,
-                       soc_target_frac=cfg.soc_target_frac, soc0_spread_frac=cfg.soc0_spread_frac)
+                       soc_target_frac=cfg.soc_target_frac, soc0_spread_frac=cfg.soc0_spread_frac,
+                       reward_scale=cfg.reward_scale)
     state_f = work / "state.json"
     curve: list[dict] = []
     resumed_from = 0
@@ -166,11 +171,34 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, max_epis
     steps_per_ep = int(np.ceil(env.n / env.hold))
     t0 = time.perf_counter()
 
+    evals: list[dict] = json.loads(state_f.read_text()).get("evals", []) if state_f.exists() else []
+    eval_env = make_env(cfg.strategy, plant_handle, cfg.cycle, tau=cfg.tau, decision_s=cfg.decision_s, dt_s=cfg.dt_s,
+                        soc_target_frac=cfg.soc_target_frac, reward_scale=cfg.reward_scale) \
+        if cfg.select_best else None
+
+    def evaluate_policy():
+        """Deterministic episode on the training cycle from the target SOC (model selection)."""
+        obs, _ = eval_env.reset(options={"soc0_frac": cfg.soc_target_frac})
+        while True:
+            act, _ = model.predict(obs, deterministic=True)
+            obs, _, term, trunc, info = eval_env.step(act)
+            if term or trunc:
+                break
+        rec = {"after_episode": len(curve), "return": float(info["episode_return"]),
+               "fuel_l": float(info["episode_fuel_g"]) / 745.0, "final_soc_frac": float(info["final_soc_frac"])}
+        best = max((e["return"] for e in evals), default=-np.inf)
+        evals.append(rec)
+        if rec["return"] > best:
+            model.save(work / "best.tmp.zip")
+            (work / "best.tmp.zip").replace(work / "best.zip")
+        return rec
+
     def checkpoint():
         model.save(work / "model.tmp.zip")
         (work / "model.tmp.zip").replace(work / "model.zip")
         _save_buffer(model, work / "buffer.npz")
-        write_text_atomic(state_f, json.dumps({"config_key": cfg.key(), "config": asdict(cfg), "curve": curve}))
+        write_text_atomic(state_f, json.dumps({"config_key": cfg.key(), "config": asdict(cfg), "curve": curve,
+                                               "evals": evals}))
 
     class CB(BaseCallback):
         def _on_step(self) -> bool:
@@ -183,6 +211,8 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, max_epis
                     if on_episode is not None:
                         on_episode(rec)
                     if cfg.checkpoint_every and len(curve) % cfg.checkpoint_every == 0:
+                        if eval_env is not None:
+                            evaluate_policy()
                         checkpoint()
             return True
 
@@ -190,10 +220,19 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, max_epis
         todo = int(np.ceil(todo / cfg.n_envs)) * cfg.n_envs
     if todo > 0:
         model.learn(total_timesteps=todo * steps_per_ep, callback=CB(), reset_num_timesteps=resumed_from == 0)
+        if eval_env is not None and (not evals or evals[-1]["after_episode"] != len(curve)):
+            evaluate_policy()
         checkpoint()
     wall = time.perf_counter() - t0
-    return {"model": model, "curve": curve, "wall_s": wall, "env_steps": todo * steps_per_ep,
-            "resumed_from": resumed_from, "done": len(curve) >= cfg.episodes, "env": env}
+    selected = None
+    final_model = model
+    if eval_env is not None and evals and (work / "best.zip").exists():
+        i = int(np.argmax([e["return"] for e in evals]))
+        selected = evals[i]
+        final_model = TD3.load(work / "best.zip", device="cpu")
+    return {"model": final_model, "curve": curve, "wall_s": wall, "env_steps": todo * steps_per_ep,
+            "resumed_from": resumed_from, "done": len(curve) >= cfg.episodes, "env": env, "evals": evals,
+            "selected": selected}
 
 
 class Policy:
@@ -215,12 +254,15 @@ def save_agent(result, cfg: TrainConfig, plant_handle, target_dir, *, extra=None
     with atomic_dir(target_dir) as tmp:
         result["model"].save(tmp / "model.zip")
         (tmp / "learning_curve.json").write_text(json.dumps(result["curve"], indent=1))
+        (tmp / "evaluations.json").write_text(json.dumps(result.get("evals", []), indent=1))
         env = result["env"]
         man = {"kind": "agent", "strategy": cfg.strategy, "config": asdict(cfg), "plant": plant_handle.identity(),
                "observation_dim": int(env.observation_space.shape[0]),
                "action_low": float(env.action_space.low[0]), "action_high": float(env.action_space.high[0]),
                "episodes_trained": len(result["curve"]), "train_wall_s": result["wall_s"],
-               "model_sha256": sha256_file(tmp / "model.zip"), **(extra or {})}
+               "model_sha256": sha256_file(tmp / "model.zip"), "selected": result.get("selected"),
+               "selection": "policy with the best deterministic return on the training cycle, evaluated every "
+                            "checkpoint" if result.get("selected") else "final policy", **(extra or {})}
         (tmp / "manifest.json").write_text(json.dumps(man, indent=1))
     return man
 

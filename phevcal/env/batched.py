@@ -24,7 +24,7 @@ from phevcal.units import GASOLINE_DENSITY_GPL
 
 class BatchedPlantVecEnv(VecEnv):
     def __init__(self, strategy, plant, veh, speed_mps, accel_mps2, *, n_envs, demand_kw=None, soc_target_frac=0.34,
-                 tau=3.0, decision_s=1.0, soc0_spread_frac=0.0, reward_scale=1000.0, candidates=None, soc_dot=None,
+                 tau=3.0, decision_s=1.0, soc0_spread_frac=0.0, reward_scale=10.0, candidates=None, soc_dot=None,
                  power_feasible=None, p_bat_grid_kw=None, t_avg_s=30.0, t_fx_s=120.0, n_fx=4, p_eng_max_kw=120.0,
                  coolant0_c=90.0, ambient_c=25.0, seed=0):
         self.strategy = strategy

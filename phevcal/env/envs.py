@@ -31,8 +31,8 @@ Reward (Eq. 25), integrated over the decision interval, for both::
     r = -reward_scale * sum_k [ mdot_fuel,k (L/s) + tau * varsigma_k ] * dt
     varsigma = dSOC**2 if dSOC < 0 else 0            (dSOC as a fraction)
 
-``reward_scale`` (default 1000, i.e. mL) multiplies both terms, so it does not move the optimum;
-it only keeps returns O(1..100) for the critic.
+``reward_scale`` (default 10, i.e. fuel in dL) multiplies both terms, so it does not move the
+optimum; it only keeps per-decision rewards O(0.01..1) and returns O(1..100) for the critic.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class _PlantEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, plant, veh, speed_mps, accel_mps2, *, demand_kw=None, soc_target_frac=0.34, tau=3.0,
-                 decision_s=1.0, soc0_spread_frac=0.0, reward_scale=1000.0, candidates=None, p_bat_grid_kw=None,
+                 decision_s=1.0, soc0_spread_frac=0.0, reward_scale=10.0, candidates=None, p_bat_grid_kw=None,
                  coolant0_c=90.0, ambient_c=25.0, record=False, soc_dot=None, power_feasible=None,
                  cycle_candidates=None):
         if not TAU_RANGE[0] <= tau <= TAU_RANGE[1]:

@@ -148,6 +148,7 @@ def run_agent(policy, handle, speed, accel, demand, *, soc0_frac, soc_target_fra
     cls = RLECMSEnv if policy.manifest["strategy"] == "rl-ecms" else ConventionalRLEnv
     env = cls(handle.make(dt_s), handle.veh, speed, accel, demand_kw=demand, soc_target_frac=soc_target_frac,
               tau=cfg["tau"], decision_s=cfg["decision_s"], candidates=handle.candidates, record=True,
+              reward_scale=cfg.get("reward_scale", 10.0),
               soc_dot=handle.soc_dot, power_feasible=handle.power_feasible,
               coolant0_c=coolant0_c, ambient_c=ambient_c)
     if policy.manifest["observation_dim"] != env.observation_space.shape[0]:

@@ -57,10 +57,10 @@ def test_reward_is_eq25_and_decision_interval_holds_action():
     obs, _ = env.reset(options={"soc0_frac": 0.30})
     _, r, _, _, info = env.step(np.array([1.0], np.float32))
     assert info["t_index"] == 5
-    # soc below target -> penalty 3 * dSOC^2 per second, plus fuel in L/s, times 1000
+    # soc below target -> penalty 3 * dSOC^2 per second, plus fuel in L/s, times the scale 10
     dsoc = info["soc_frac"] - 0.34
     assert dsoc < 0
-    assert r <= -1000 * 3.0 * dsoc ** 2 * 4.0   # at least 4 of the 5 seconds below target
+    assert r <= -10 * 3.0 * dsoc ** 2 * 4.0   # at least 4 of the 5 seconds below target
 
 
 def test_noise_wrapper_is_seeded_and_scaled():
