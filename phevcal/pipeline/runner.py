@@ -118,7 +118,7 @@ class Runner:
     # ------------------------------------------------------------------ hashing
     def _code(self, uses: str) -> str:
         if uses not in self._code_hashes:
-            self._code_hashes[uses] = code_hash(STAGES[uses].code)
+            self._code_hashes[uses] = code_hash(STAGES[uses].code) + STAGES[uses].adapter_fingerprint()[:16]
         return self._code_hashes[uses]
 
     def _upstream(self, step: StepSpec, plans: dict[str, StepPlan]) -> tuple[dict[str, Artifact], list[str]]:

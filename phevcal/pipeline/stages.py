@@ -282,6 +282,10 @@ class Stage:
     def unavailable(self) -> str | None:
         return command_available(self.command)
 
+    def adapter_fingerprint(self) -> str:
+        """Hash of this adapter's own code where it shapes the outputs (part of the cache key)."""
+        return ""
+
     # -- inputs ---------------------------------------------------------------------------
     def file_inputs(self, params: dict) -> list[Path]:
         """Files named by params (hashed into the cache key); only ingest reads raw files."""
@@ -457,6 +461,10 @@ class EvaluateStage(Stage):
 
     TRACE_EVERY_S = 2
 
+    def adapter_fingerprint(self):
+        import inspect
+        return sha256_bytes(inspect.getsource(type(self)).encode())
+
     def run(self, params, upstream, where=""):
         import contextlib
 
@@ -499,7 +507,8 @@ class EvaluateStage(Stage):
             if (r.get("disturbance_pct") or 0) > 0:
                 continue
             label = str(r.get("strategy")) + (f" (seed {r['seed']})" if r.get("seed") is not None else "")
-            if r.get("tau") is not None and len({x["record"].get("tau") for x in captured}) > 1:
+            if r.get("tau") is not None and len({x["record"]["tau"] for x in captured
+                                                 if x["record"].get("tau") is not None}) > 1:
                 label += f" τ={r['tau']:g}"
             d = {}
             for key, v in (tr or {}).items():
@@ -509,6 +518,8 @@ class EvaluateStage(Stage):
                 except (TypeError, ValueError):
                     continue
                 d[key] = [round(float(x), 5) for x in arr[::k]]
+            if r.get("strategy") == "rl-ecms" and "action" in d and "lambda" not in d:
+                d["lambda"] = d.pop("action")        # RL-ECMS's action is the equivalence factor
             if d:
                 n = len(next(iter(d.values())))
                 d["time_s"] = [i * k * dt for i in range(n)]
@@ -615,7 +626,7 @@ STAGES: dict[str, Stage] = {s.uses: s for s in [
                 description="TD3 agents (RL-ECMS, conventional RL)"),
     EvaluateStage("evaluate", "evaluate", consumes={"plant": "plant", "agents": "agent"},  # code: + its adapter
           optional_consumes=("agents",), produces=("evaluation",),
-          code=("evaluate", "control", "env", "plant", "physics", "cli/evaluate_cmd.py", "pipeline/stages.py"),
+          code=("evaluate", "control", "env", "plant", "physics", "cli/evaluate_cmd.py"),
           description="strategy comparison (Tables 4-6)"),
     ReportStage("report", "report", consumes={}, produces=("report",), code=("report",),
                 description="HTML report from the tracking store"),
