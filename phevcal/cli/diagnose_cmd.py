@@ -90,8 +90,10 @@ def command(
         "errors": [{k: v for k, v in e.items() if k != "n"} for e in res["errors"]],
         "history": [{k: v for k, v in h.items() if k != "errors"} for h in res["history"]],
         "figures": figs,
-        "hybrid": "not refit: the plant's residual models are carried over unchanged "
-                  "(refit them on the new physics with 'phevcal fit-residual')",
+        "hybrid": ("not refit: the parent's residual models are carried over unchanged and were fitted on the "
+                   "parent's physics; refit them on the new physics with 'phevcal fit-residual --dataset "
+                   f"{out['dataset']['ref']} --base-plant "
+                   f"{(written['name'] + '@' + written['version']) if written else 'PLANT'}'"),
     }
 
     def human(o):
@@ -117,6 +119,7 @@ def command(
             typer.echo(f"  left for a learned correction, {t}: {_fmt(s.get('energy_left_share'), 3)} of the residual "
                        f"energy, structured share {_fmt(s.get('structured_share'), 3)}")
         typer.echo(f"figures: {', '.join(o['figures'])}")
+        typer.echo(f"hybrid: {o['hybrid']}")
         if o["plant"]:
             typer.echo(f"plant written: {o['plant']['name']}@{o['plant']['version']} ({o['plant']['path']})")
         else:

@@ -54,7 +54,9 @@ def write_plant(out: dict, *, run_id=None) -> dict:
     residuals = {t: ResidualModel.load(Path(info["path"]) / "residual" / t) for t in info.get("residual_specs", {})}
     metrics = dict(info.get("metrics") or {})
     metrics["diagnosis"] = {"effects": [effect_record(e) for e in res["effects"]], "errors": res["errors"],
-                            "run_id": run_id}
+                            "run_id": run_id,
+                            "residual_models": ("carried over from the parent plant, fitted on its physics "
+                                                "(without these effects): refit them" if residuals else "none")}
     lineage = {"parent_plant": f"{m['name']}@{m['version']}", "parent_content_hash": m.get("content_hash"),
                "dataset": out["dataset"]["ref"], "dataset_hash": out["dataset"]["hash"],
                "diagnosis_run": run_id, "stage": "diagnose"}
