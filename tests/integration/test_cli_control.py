@@ -77,6 +77,7 @@ def test_train_evaluate_agent_and_refuse_other_plant(short_csv, home):
     man = json.loads(open(a0["path"] + "/manifest.json").read())
     assert man["plant"]["ref"] == "physics" and man["config"]["gamma"] == 0.995
     assert man["config"]["net_arch"] == [200, 150, 100, 50] and man["config"]["policy_delay"] == 4
+    assert man["selected"]["after_episode"] == 2 and len(a0["evaluations"]) == 1
     res = runner.invoke(app, ["evaluate", "--plant", "physics", "--cycle", short_csv, "--strategies", "rl-ecms,rb",
                               "--disturbance", "20", "--json"])
     ev = _json(res)
