@@ -77,6 +77,8 @@ def stepping(steps: int) -> dict:
     out = {}
     _run(PhysicsPlant(veh, dt_s=1.0), v[:20], a[:20], None)  # warm-up (numba compile) outside the timing
     _run(PhysicsPlant(veh, dt_s=1.0, batch=64), v[:20], a[:20], 64)
+    _run(_lstm_plant(veh, None), v[:20], a[:20], None)  # and the residual kernel's compile
+    _run(_lstm_plant(veh, 64), v[:20], a[:20], 64)
     for B in (None, 64):
         label = "single" if B is None else "batch64"
         kw = {} if B is None else {"batch": B}
@@ -114,7 +116,7 @@ def fit_times(dataset: str) -> dict:
     for tgt in ("coolant", "fuel"):
         fr, y, cand = selection_frame(prepared, tgt)
         feats[tgt] = select_features(fr, y, cand, target=tgt).selected
-    res = fit_residuals(prepared, features=feats)
+    res = fit_residuals(prepared, features=feats, history="on")  # one variant per family: the paper's inputs
     n_train = {t: int(sum(len(p["frame"]) for p in prepared if p["split"] == "train")) for t in ("coolant",)}
     return {"dataset": ds.ref, "prepare_s": round(prep_s, 2), "train_steps": n_train["coolant"],
             "fit_s": {t: {f: round(s, 2) for f, s in d.items()} for t, d in res["fit_s"].items()},

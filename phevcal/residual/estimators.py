@@ -376,8 +376,9 @@ class _TorchResidual(_ResidualEstimator):
         if w is None or w[0] is not self.net_:
             sd = {k: v.detach().numpy().astype(np.float64) for k, v in self.net_.state_dict().items()}
             b = sd["rec.bias_ih_l0"] + sd["rec.bias_hh_l0"]
-            w = (self.net_, sd["inp.weight"].T.copy(), sd["inp.bias"], sd["rec.weight_ih_l0"].T.copy(),
-                 sd["rec.weight_hh_l0"].T.copy(), b, sd["out.weight"].T.copy(), sd["out.bias"])
+            w = (self.net_,) + tuple(np.ascontiguousarray(x) for x in (
+                sd["inp.weight"].T, sd["inp.bias"], sd["rec.weight_ih_l0"].T, sd["rec.weight_hh_l0"].T, b,
+                sd["out.weight"].T, sd["out.bias"]))
             self._np_cache = w
         return w[1:]
 
@@ -514,7 +515,22 @@ class _TorchResidual(_ResidualEstimator):
         return {"h": np.zeros((batch, H)), "c": np.zeros((batch, H))}
 
     def stream_step(self, state: dict, a) -> np.ndarray:
-        """One recurrent step for B streams: a (B, C) raw inputs -> outputs (B,); updates state."""
+        """One recurrent step for B streams: a (B, C) raw inputs -> outputs (B,); updates state.
+
+        Uses the compiled kernel (phevcal.residual._kernel, fastmath) when numba is there, else numpy;
+        they agree to ~1e-7 (tested).
+        """
+        from phevcal.residual import _kernel
+        if _kernel.HAVE_NUMBA and not getattr(self, "_force_numpy", False):
+            w_in, b_in, w_ih, w_hh, b, w_out, b_out = self._np_weights()
+            a = np.ascontiguousarray(a, dtype=np.float64)
+            y = np.empty(a.shape[0])
+            fn = _kernel.lstm_step if self.cell == "lstm" else _kernel.rnn_step
+            fn(a, self.x_mean_, self.x_std_, w_in, b_in, w_ih, w_hh, b, w_out, b_out, state["h"], state["c"], y)
+            return y * self.y_std_ + self.y_mean_
+        return self._stream_step_np(state, a)
+
+    def _stream_step_np(self, state: dict, a) -> np.ndarray:
         w_in, b_in, w_ih, w_hh, b, w_out, b_out = self._np_weights()
         H = w_hh.shape[0]
         g = np.tanh(((a - self.x_mean_) / self.x_std_) @ w_in + b_in) @ w_ih + b + state["h"] @ w_hh

@@ -163,3 +163,18 @@ def test_streaming_recurrent_model(family, tmp_path):
     back = ResidualModel.load(tmp_path / "m")
     assert back.streaming
     np.testing.assert_allclose(back.free_run(Xb), free, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("family", ["rnn", "lstm"])
+def test_compiled_stream_step_equals_numpy(family):
+    Xa, ya = _series(300, 1)
+    rm = ResidualModel(make_estimator(family, seed=0, **dict(SMALL[family], stream=True, max_epochs=2)),
+                       ["a", "b"], 4, "coolant").fit([(Xa, ya, None)])
+    est = rm.estimator
+    a = np.random.default_rng(0).normal(size=(5, 3))
+    s1, s2 = est.stream_state(5), est.stream_state(5)
+    for _ in range(3):
+        y1 = est.stream_step(s1, a)
+        y2 = est._stream_step_np(s2, a)
+        np.testing.assert_allclose(y1, y2, rtol=1e-7, atol=1e-9)  # fastmath reorders sums
+        np.testing.assert_allclose(s1["h"], s2["h"], rtol=1e-7, atol=1e-9)
