@@ -16,7 +16,7 @@ from phevcal.cli.common import JSON_OPT, emit, handle_errors, log
 def command(
     plant: str = typer.Option("physics", "--plant", help="physics (nominal paper_phev), analytic (bench test "
                               "powertrain), or a plant artifact NAME[@VERSION] / path."),
-    strategy: str = typer.Option("rule-based", "--strategy", help="rule-based, ecms[:LAMBDA], "
+    strategy: str = typer.Option("rule-based", "--strategy", help="rule-based, ecms[:LAMBDA|:optimal], "
                                  "a-ecms[:LAMBDA0,KP,KI], rl-ecms:AGENT, rl:AGENT, onnx:PATH."),
     cycle: str = typer.Option("wltc", "--cycle", help="A built-in cycle name or a CSV (time_s,speed_mps)."),
     realtime: bool = typer.Option(False, "--realtime", help="Pace one plant step every dt/K s of wall time and "
@@ -62,8 +62,9 @@ def command(
         off = q = None
         if reference:
             p = res["plant"]
-            off = ref.offline(p, strategy, res["t"], res["v"], res["a"], res["dist"])
-            q = ref.quantised(p, strategy, res["t"], res["v"], res["a"], res["dist"], Codec(load_dbc(cfg.dbc)), plant)
+            spec = res["cfg"]["strategy"]  # as resolved (ecms:optimal -> ecms:<lambda>)
+            off = ref.offline(p, spec, res["t"], res["v"], res["a"], res["dist"])
+            q = ref.quantised(p, spec, res["t"], res["v"], res["a"], res["dist"], Codec(load_dbc(cfg.dbc)), plant)
         root = out or (artifacts_root() / "sil")
         doc = R.build(res, offline_rec=off, quantised_rec=q, run_id=R.run_id_for(res["cfg"]))
         run_dir = R.write(doc, root, res["controller_log"])

@@ -347,6 +347,20 @@ def _start_controller(cfg: SilConfig, bus, codec, log_path: Path, log):
     return proc, None, None
 
 
+def optimal_lambda_spec(plant, v, a, log) -> str:
+    """``ecms:optimal`` -> ``ecms:<lambda*>``: phevcal evaluate's offline-optimal constant lambda for this
+    route (computed on the plant side, handed to the controller as its calibration, like a parameter
+    set downloaded to a rapid-prototyping unit before the run)."""
+    from phevcal.evaluate.compare import optimal_constant_lambda
+    from phevcal.sil.strategies import SOC_TARGET_FRAC
+
+    cc = plant.prepare(v, a)
+    oc = optimal_constant_lambda(plant.veh, v, a, soc0_frac=plant.soc0, soc_target_frac=SOC_TARGET_FRAC,
+                                 dt_s=plant.dt_s, candidates=plant.candidates, grid=cc.grid, cycle_candidates=cc)
+    log(f"sil: ecms:optimal -> lambda = {oc['lambda']:.6f} (offline-optimal constant for this route)")
+    return f"ecms:{oc['lambda']!r}"
+
+
 def run_sil(cfg: SilConfig, log=None, workdir=None) -> dict:
     """Run the bench; returns the result (schema in docs/CONTRACTS.md, without writing it)."""
     from phevcal.sil.bus import open_bus
@@ -358,8 +372,10 @@ def run_sil(cfg: SilConfig, log=None, workdir=None) -> dict:
     db = load_dbc(cfg.dbc)
     codec = Codec(db)
     plant = make_plant(cfg.plant)
-    make_strategy(cfg.strategy, plant.veh, cfg.plant)  # fail here, clearly, before any process starts
     cyc, t, v, a, dist = load_trace(cfg.cycle, plant.dt_s, cfg.max_steps)
+    if cfg.strategy == "ecms:optimal":
+        cfg.strategy = optimal_lambda_spec(plant, v, a, log)
+    make_strategy(cfg.strategy, plant.veh, cfg.plant)  # fail here, clearly, before any process starts
     workdir = Path(workdir or tempfile.mkdtemp(prefix="phevcal-sil-run-"))
     log_path = workdir / "controller.log"
     bus = open_bus(cfg.bus, "server")

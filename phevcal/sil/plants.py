@@ -48,7 +48,8 @@ def analytic_handle():
                        "elec": analytic.ETA_ELEC})
     return PlantHandle("analytic", "analytic", veh, factory, sha, {}, candidates=analytic.evaluate_candidates,
                        demand_fn=analytic.demand_kw, soc_dot=analytic.soc_dot_per_s,
-                       power_feasible=lambda p, s: np.abs(np.asarray(p, float)) <= analytic.P_BAT_MAX_KW + 1e-9)
+                       power_feasible=lambda p, s: np.logical_and(np.abs(np.asarray(p, float)) <= analytic.P_BAT_MAX_KW
+                                                                  + 1e-9, np.isfinite(np.asarray(s, float))))
 
 
 def plant_handle(spec: str):

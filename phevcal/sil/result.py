@@ -154,7 +154,7 @@ def build(res: dict, *, offline_rec=None, quantised_rec=None, run_id=None) -> di
 
 def run_id_for(cfg: dict) -> str:
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    strat = "".join(c if c.isalnum() or c in "-_." else "_" for c in cfg["strategy"])
+    strat = "".join(c if c.isalnum() or c in "-_." else "_" for c in cfg["strategy"])[:24]
     cyc = "".join(c if c.isalnum() or c in "-_." else "_" for c in Path(str(cfg["cycle"])).stem)
     return f"{stamp}-{strat}-{cyc}-{sha256_json([cfg, time.time_ns()])[:6]}"
 

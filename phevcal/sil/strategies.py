@@ -119,7 +119,7 @@ def _numbers(rest: str, n: int, spec: str) -> list[float]:
     return vals
 
 
-STRATEGIES = ("rule-based", "ecms[:LAMBDA]", "a-ecms[:LAMBDA0,KP,KI]", "rl-ecms:AGENT", "rl:AGENT", "onnx:PATH")
+STRATEGIES = ("rule-based", "ecms[:LAMBDA]", "ecms:optimal", "a-ecms[:LAMBDA0,KP,KI]", "rl-ecms:AGENT", "rl:AGENT", "onnx:PATH")
 
 
 def make_strategy(spec: str, veh, plant_spec: str = "physics"):

@@ -121,3 +121,23 @@ def test_dbc_lacking_a_signal_is_refused(tmp_path, short_cycle):
     p.write_text("\n".join(ln for ln in DEFAULT_DBC.read_text().splitlines() if "SG_ EquivFactor" not in ln))
     r = _sil(tmp_path, "--cycle", str(short_cycle), "--dbc", str(p))
     assert r.exit_code == 2 and "EquivFactor" in r.output
+
+
+def test_ecms_optimal_is_evaluates_lambda(tmp_path, short_cycle):
+    """ecms:optimal hands the controller phevcal evaluate's offline-optimal constant lambda for the route."""
+    from phevcal.evaluate.compare import optimal_constant_lambda
+    from phevcal.sil.bench import load_trace
+    from phevcal.sil.plants import make_plant
+
+    r = _sil(tmp_path, "--strategy", "ecms:optimal", "--cycle", str(short_cycle), "--bus", "virtual:opt")
+    assert r.exit_code == 0, r.output
+    _, doc = _doc(r)
+    p = make_plant("analytic")
+    _, _, v, a, _ = load_trace(str(short_cycle), 1.0)
+    cc = p.prepare(v, a)
+    lam = optimal_constant_lambda(p.veh, v, a, soc0_frac=0.34, soc_target_frac=0.34, candidates=p.candidates,
+                                  grid=cc.grid, cycle_candidates=cc)["lambda"]
+    assert doc["strategy"] == f"ecms:{lam!r}"
+    sent = np.array(doc["trajectory"]["cmd_value"])
+    assert np.ptp(sent) == 0 and abs(sent[0] - lam) <= 0.5e-4 + 1e-12  # sent with the DBC's 1e-4 quantum
+    assert doc["reference"]["offline"]["within_tolerance"] is True
