@@ -6,7 +6,8 @@ Truth vehicle = the nominal model ("nominal" truth) + white sensor noise
 (tests/plugins_diag/noise_only_sensors.toml) + the planted effects, so the control (no plug-in)
 differs from the model by noise alone. Planted values lie between the library's grid points
 (time constants 15/40 s around 27 s; knots spread over each channel's range). A third set with warmer
-starts carries a thermostat-like cooling above 83 °C for the coolant target.
+starts carries a thermostat-like cooling above 83 °C for the coolant target; a fourth, at four
+test-cell temperatures, a +10 % fuel change while the intake air is above 29 °C.
 Short cycle pieces at a 1 s step keep it fast.
 """
 
@@ -28,17 +29,21 @@ PIECES = [("udds", 0, 520, 25.0), ("wltc", 0, 520, 30.0), ("hwfet", 0, 520, 60.0
 # warmer starts for the thermostat (it acts above 83 degC)
 WARM = [("udds", 0, 700, 40.0), ("wltc", 0, 700, 60.0), ("hwfet", 0, 700, 70.0), ("wltc", 900, 1600, 50.0)]
 K_KW, KNOT_C = -0.9, 83.0       # Thermostat defaults
+# different test-cell temperatures, so that the intake temperature is not a function of the coolant's
+AMBIENT = [("udds", 0, 520, 25.0, 25.0), ("wltc", 0, 520, 30.0, 30.0), ("hwfet", 0, 520, 22.0, 22.0),
+           ("wltc", 900, 1420, 28.0, 28.0)]
+HOT_FRAC, HOT_C = 0.10, 29.0     # HotIntakeEnrichment defaults
 
 
 def _logs(root: Path, effects, tag, pieces=PIECES):
     from phevcal.cycles import Cycle, load_cycle
     from phevcal.synth.drive import drive, write
     files = []
-    for i, (cy, a, b, tc) in enumerate(pieces):
+    for i, (cy, a, b, tc, *amb) in enumerate(pieces):
         c = load_cycle(cy)
         piece = Cycle(name=f"{cy}_{i}", time_s=c.time_s[a:b] - c.time_s[a], speed_mps=c.speed_mps[a:b])
         r = drive(piece, effects=effects, seed=i, truth="nominal", sensors=str(SENSORS), coolant_temp_c=tc,
-                  ambient_temp_c=25.0, dt_s=1.0)
+                  ambient_temp_c=amb[0] if amb else 25.0, dt_s=1.0)
         files.append(write(r, root / f"{tag}_{i}.parquet"))
     return files
 
@@ -55,7 +60,8 @@ def home(tmp_path_factory):
     runner = CliRunner()
     planted = [f"{PLUG / 'effects.py'}:{n}" for n in ("PostStartEnrichment", "AccessoryLoad", "PowerEnrichment")]
     for tag, effs, pieces in (("planted", planted, PIECES), ("control", [], PIECES),
-                              ("warm", [f"{PLUG / 'effects.py'}:Thermostat"], WARM)):
+                              ("warm", [f"{PLUG / 'effects.py'}:Thermostat"], WARM),
+                              ("hot", [f"{PLUG / 'effects.py'}:HotIntakeEnrichment"], AMBIENT)):
         files = _logs(root, effs, tag, pieces)
         r = runner.invoke(app, ["ingest", *map(str, files), "--name", tag, "--rate-hz", "1", "--json"])
         assert r.exit_code == 0, r.output
@@ -165,6 +171,19 @@ def test_thermostat_on_the_coolant_heat_flow(home):
     assert hinge[0]["coef"] == pytest.approx(K_KW, rel=0.25)
     b, a = _heldout(out, "coolant", "before"), _heldout(out, "coolant", "after")
     assert a["mae"] < 0.5 * b["mae"] and a["unit"] == "°C", (b, a)
+
+
+def test_multiplicative_fuel_change_with_intake_temperature(home):
+    out = _diagnose("hot")
+    mult = [t for t in _terms(out, "fuel") if t["form"] == "product"]
+    assert len(mult) == 1, _said(out)
+    facs = {f["signal"]: f for f in mult[0]["params"]["factors"]}
+    assert set(facs) == {"fuel_rate_gps", "intake_temp_c"}, _said(out)
+    assert facs["fuel_rate_gps"]["form"] == "linear" and facs["intake_temp_c"]["form"] == "step_above"
+    assert facs["intake_temp_c"]["params"]["threshold"] == pytest.approx(HOT_C, rel=0.25)
+    assert mult[0]["coef"] == pytest.approx(HOT_FRAC, rel=0.25)
+    b, a = _heldout(out, "fuel", "before"), _heldout(out, "fuel", "after")
+    assert a["mae"] < 0.5 * b["mae"], (b, a)
 
 
 def test_control_adds_no_effect(home):

@@ -47,3 +47,15 @@ class PowerEnrichment:
     def __call__(self, s):
         p = np.asarray(s["eng_power_kw"], float)
         return {"fuel_rate_gps": self.frac * np.asarray(s["fuel_rate_gps"], float) * (p > self.power_kw)}
+
+
+class HotIntakeEnrichment:
+    """A multiplicative fuel change with a temperature: +frac × fuel while the intake air is hotter
+    than a threshold (knock-limited spark retard costs efficiency)."""
+
+    def __init__(self, frac=0.1, intake_c=29.0):
+        self.frac, self.intake_c = float(frac), float(intake_c)
+
+    def __call__(self, s):
+        hot = np.asarray(s["intake_temp_c"], float) > self.intake_c
+        return {"fuel_rate_gps": self.frac * np.asarray(s["fuel_rate_gps"], float) * hot}
