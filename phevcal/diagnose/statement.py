@@ -39,8 +39,19 @@ def basis_unit(spec: dict) -> str:
 
 
 def coef_unit(target_unit: str, spec: dict) -> str:
+    """Unit of a term's coefficient: target unit per basis unit ('-' when the basis carries the
+    target's own unit, e.g. a percentage change of the fuel rate)."""
     bu = basis_unit(spec)
-    return target_unit if not bu or bu == "-" else f"{target_unit}/({bu})" if "·" in bu else f"{target_unit}/{bu}"
+    if not bu or bu == "-":
+        return target_unit
+    parts = [u for u in bu.split("·") if u and u != "-"]
+    if target_unit in parts:
+        parts.remove(target_unit)
+        if not parts:
+            return "-"
+    rest = "·".join(parts)
+    den = f"({rest})" if ("·" in rest or "/" in rest) else rest
+    return f"1/{den}" if target_unit in bu.split("·") else f"{target_unit}/{den}"
 
 
 def _basis_text(spec: dict) -> str:

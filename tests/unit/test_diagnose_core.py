@@ -139,3 +139,22 @@ def test_structure_summary_and_metrics():
     assert abs(s["autocorr_lag1"]) < 0.1
     m = error_metrics(np.array([1.0, 2.0, 0.0]), np.array([1.5, 1.5, 0.0]))
     assert m["mae"] == pytest.approx(1 / 3) and m["mse"] == pytest.approx(1 / 6) and m["mre"] == pytest.approx(1 / 3)
+
+
+def test_coefficient_units_and_statement():
+    from phevcal.diagnose.statement import coef_unit, statement_for
+    from phevcal.physics.declared import Term
+    lin_fuel = {"signal": "fuel_rate_gps", "form": "linear", "params": {}}
+    step_p = {"signal": "eng_power_kw", "form": "step_above", "params": {"threshold": 27.0}}
+    mult = {"signal": "x", "form": "product", "params": {"factors": [lin_fuel, step_p]}}
+    assert coef_unit("g/s", mult) == "-"
+    assert coef_unit("g/s", {"signal": "x", "form": "product", "params": {"factors": [
+        lin_fuel, {"signal": "eng_power_kw", "form": "linear", "params": {}}]}}) == "1/kW"
+    assert coef_unit("kW", {"signal": "coolant_temp_c", "form": "hinge_above", "params": {"knot": 88.0}}) == "kW/°C"
+    assert coef_unit("g/s", {"signal": "eng_torque_nm", "form": "rate", "params": {}}) == "g/s/(N·m/s)"
+    t = Term("x", "product", mult["params"], coef=0.12, ci_low=0.11, ci_high=0.13, unit="-")
+    text = statement_for("fuel_rate_gps", t, [])
+    assert "+12 %" in text and "eng_power_kw > 27" in text
+    th = Term("coolant_temp_c", "hinge_above", {"knot": 88.0}, coef=-1.8, ci_low=-2.0, ci_high=-1.6, unit="kW/°C")
+    assert "thermostat-like" in statement_for("coolant_heat_kw", th, ["few tests"])
+    assert "Weak evidence: few tests" in statement_for("coolant_heat_kw", th, ["few tests"])
