@@ -12,7 +12,6 @@ waste heat of m^a = (m^d + m^q)/2, as the plant does.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 

@@ -42,7 +42,6 @@ def command(
     from phevcal.calibrate import GROUPS, apply_calibration, calibrate
     from phevcal.calibrate.thermal import calibrate_thermal
     from phevcal.errors import PhevcalError
-    from phevcal.hashing import sha256_file
     from phevcal.ingest.dataset import load_dataset
     from phevcal.plant import save_plant
     from phevcal.residual.targets import cycle_of, parse_split, to_step

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -64,7 +63,7 @@ def command(
     from phevcal.plant import save_plant
     from phevcal.residual.estimators import FAMILIES
     from phevcal.residual.figures import write_figures
-    from phevcal.residual.fit import fit_residuals, table
+    from phevcal.residual.fit import fit_residuals
     from phevcal.residual.stage import base_physics, candidates, selection_frame
     from phevcal.residual.targets import parse_split, prepare
     from phevcal.tracking import Store
