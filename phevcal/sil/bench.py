@@ -183,11 +183,16 @@ class BusTransport:
         except Exception:
             pass
         if self.proc is not None:
-            try:
-                self.proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5.0)
+            # over a socket bus the controller ends when the plant closes it; on a shared bus
+            # (socketcan) it cannot see that, so it is asked to stop (SIGTERM), then killed
+            for stop in (None, self.proc.terminate, self.proc.kill):
+                if stop is not None:
+                    stop()
+                try:
+                    self.proc.wait(2.0)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
         if self.thread is not None:
             self.thread.join(5.0)
 
