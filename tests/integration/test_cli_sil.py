@@ -141,3 +141,24 @@ def test_ecms_optimal_is_evaluates_lambda(tmp_path, short_cycle):
     sent = np.array(doc["trajectory"]["cmd_value"])
     assert np.ptp(sent) == 0 and abs(sent[0] - lam) <= 0.5e-4 + 1e-12  # sent with the DBC's 1e-4 quantum
     assert doc["reference"]["offline"]["within_tolerance"] is True
+
+
+def test_hybrid_plant_artifact_over_can(tmp_path, short_cycle):
+    """A hybrid plant (physics + residual models) runs in the SIL bench and equals its offline evaluation."""
+    from phevcal.plant import save_plant
+    from phevcal.residual.estimators import make_estimator
+    from phevcal.residual.model import ResidualModel
+    from phevcal.vehicles import load_vehicle
+
+    rng = np.random.default_rng(0)
+    X = np.stack([2000 + 600 * rng.normal(size=200), 85 + 5 * rng.normal(size=200)], axis=1)
+    y = 1e-3 * (X[:, 0] - 2000)
+    fuel = ResidualModel(make_estimator("mlp", hidden_layer_sizes=(4,), max_epochs=3),
+                         ["eng_speed_rpm", "coolant_temp_c"], 2, "fuel", gated=True, unit="g/s")
+    save_plant("silhyb", load_vehicle("paper_phev"), residuals={"fuel": fuel.fit([(X, 0.1 * y, np.ones(200, bool))])})
+    r = runner.invoke(app, ["sil", "--plant", "silhyb", "--strategy", "a-ecms", "--cycle", str(short_cycle),
+                            "--max-steps", "60", "--bus", "virtual:hyb", "--out", str(tmp_path / "sil"), "--json"])
+    assert r.exit_code == 0, r.output
+    _, doc = _doc(r)
+    assert doc["plant"]["name"] == "silhyb" and doc["cycle"]["steps"] == 60
+    assert doc["reference"]["quantised"]["identical"] is True and doc["reference"]["offline"]["within_tolerance"]
