@@ -51,7 +51,10 @@ def run_pipeline(pipeline: str, *, as_json: bool, dry_run: bool, only, force, db
     from phevcal.pipeline.spec import load_pipeline
     from phevcal.tracking import Store
 
+    import os
     spec = load_pipeline(pipeline)
+    if db is not None:       # the stages' own commands record into the same store as the runner
+        os.environ["PHEVCAL_DB"] = str(Path(db).resolve())
     store = Store(db)
     ex = make_executor(executor, address, workers)
 
