@@ -55,14 +55,6 @@ def _fit_rows(td: TargetData, tests) -> dict:
     return {t: td.masked(t) for t in tests}
 
 
-def _stack(td: TargetData, tests, cols) -> tuple[np.ndarray, np.ndarray]:
-    rows = _fit_rows(td, tests)
-    X = np.concatenate([np.column_stack([td.frames[t][c].to_numpy(dtype=float) for c in cols])[rows[t]]
-                        for t in tests])
-    y = np.concatenate([td.frames[t]["residual"].to_numpy(dtype=float)[rows[t]] for t in tests])
-    return X, y
-
-
 def drivers(td: TargetData, signals: list[str], cfg: SearchConfig = SearchConfig()) -> dict:
     """Structured share (held-out R² of XGBoost, by whole tests) and SHAP ranking of signals."""
     import xgboost as xgb

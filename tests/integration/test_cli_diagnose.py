@@ -14,7 +14,6 @@ Short cycle pieces at a 1 s step keep it fast.
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 from typer.testing import CliRunner
 
