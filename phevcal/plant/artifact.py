@@ -195,6 +195,20 @@ def read_plant(ref) -> dict:
     return info
 
 
+def plant_vehicle(info: dict):
+    """The plant's VehicleParams, with a clear error if the stored parameter set no longer validates
+    (e.g. a plant written before the vehicle schema gained a field)."""
+    from phevcal.vehicles import VehicleParams
+    try:
+        return VehicleParams.from_dict(info["vehicle"])
+    except PhevcalError as e:
+        m = info.get("manifest", {})
+        raise PhevcalError(f"plant {m.get('name')}@{m.get('version')}: its stored vehicle parameters do not "
+                           f"validate with this phevcal ({e.message})", file=Path(info["path"]) / "physics" /
+                           "vehicle.json", channel=e.channel,
+                           fix="re-create the plant (phevcal calibrate / plant create / fit-residual)") from None
+
+
 def list_plants() -> list[dict]:
     root = refs.kind_root("plants")
     out = []

@@ -104,14 +104,13 @@ def load_plant(ref, *, batch: int | None = None, dt_s: float | None = None,
     ``batch``: number of plants stepped at once (arrays of shape (batch,)); None = scalar.
     ``extra_effects``: additional effect callables (e.g. a disturbance in a test).
     """
-    from phevcal.plant.artifact import read_plant
+    from phevcal.plant.artifact import plant_vehicle, read_plant
     from phevcal.physics.declared import effects_from_list
     from phevcal.physics.plant import PhysicsPlant
     from phevcal.residual.model import ResidualModel
-    from phevcal.vehicles import VehicleParams
 
     info = read_plant(ref)  # verifies every hash before reading anything else
-    veh = VehicleParams.from_dict(info["vehicle"])
+    veh = plant_vehicle(info)
     effects = list(effects_from_list(info["effects"])) + list(extra_effects)
     step = float(dt_s if dt_s is not None else info["plant"].get("dt_s", 1.0))
     kw = {"dt_s": step, "effects": effects}

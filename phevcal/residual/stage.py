@@ -22,18 +22,18 @@ def base_physics(base_plant: str | None, vehicle: str = "paper_phev", dataset_na
     Returns ``(VehicleParams, effects_list_of_dicts, info)``.
     """
     from phevcal import refs
-    from phevcal.vehicles import VehicleParams, load_vehicle
+    from phevcal.vehicles import load_vehicle
 
     say = say or (lambda m: None)
     ref = base_plant
     if ref is None and dataset_name and refs.versions("plants", f"{dataset_name}-calibrated"):
         ref = f"{dataset_name}-calibrated"
     if ref is not None:
-        from phevcal.plant.artifact import read_plant
+        from phevcal.plant.artifact import plant_vehicle, read_plant
         info = read_plant(ref)
         m = info["manifest"]
         say(f"physics from plant {m['name']}@{m['version']}")
-        veh = VehicleParams.from_dict(info["vehicle"])
+        veh = plant_vehicle(info)
         return veh, info["effects"], {"base_plant": f"{m['name']}@{m['version']}",
                                       "base_plant_hash": m.get("content_hash"),
                                       "calibration": info["calibration"]}
