@@ -42,7 +42,7 @@ def command(
     base_plant: str = typer.Option(None, "--base-plant", help="plant whose physics is corrected (default <dataset>-calibrated if it exists)"),
     vehicle: str = typer.Option("paper_phev", "--vehicle"),
     split: str = typer.Option(None, "--split", help="e.g. 'train=nedc;validation=udds,hwfet,us06;test=wltc'"),
-    features: str = typer.Option("select", "--features", help="select (XGBoost+Pearson on the training tests) | paper | 'coolant=a,b;fuel=c,d'"),
+    features: str = typer.Option("select", "--features", help="select (XGBoost+Pearson on the training tests) | paper | 'coolant=a,b;fuel=c,d' | 'coolant=@REPORT_DIR;fuel=@REPORT_DIR' (select-features reports)"),
     corr_threshold: float = typer.Option(0.9, "--corr-threshold"),
     max_epochs: int = typer.Option(None, "--max-epochs", help="cap on epochs of the networks"),
     svr_max_samples: int = typer.Option(None, "--svr-max-samples", help="SVR training windows (subsample)"),
@@ -99,7 +99,22 @@ def command(
             if tgt not in given:
                 raise PhevcalError(f"--features gives no list for '{tgt}'", channel="--features",
                                    fix="write e.g. 'coolant=eng_speed_rpm,coolant_dynamic_c;fuel=cyl_air_gps'")
-            feats[tgt] = [c for c in given[tgt].split(",") if c]
+            val = given[tgt]
+            if val.startswith("@"):  # a report written by 'phevcal select-features'
+                rep = Path(val[1:])
+                rep = rep / "selection.json" if rep.is_dir() else rep
+                if not rep.is_file():
+                    raise PhevcalError("feature-selection report not found", file=rep, channel="--features",
+                                       fix="pass the report directory or selection.json of 'phevcal select-features'")
+                import json as _json
+                d = _json.loads(rep.read_text())
+                if d.get("target") != tgt:
+                    raise PhevcalError(f"the report is for the {d.get('target')} residual, not {tgt}", file=rep,
+                                       channel="--features", fix="pass the report of the right target")
+                feats[tgt] = list(d["selected"])
+                sel_info[tgt] = {"report": str(rep), "selected": d["selected"], "agreement": d.get("agreement")}
+            else:
+                feats[tgt] = [c for c in val.split(",") if c]
         if not feats[tgt]:
             raise PhevcalError(f"no features left for the {tgt} model", channel="--features",
                                fix="lower --corr-threshold or pass --features")
@@ -146,7 +161,9 @@ def command(
                        "info": res["info"], "headline": headline}
             lineage = {"dataset": ds.ref, "dataset_hash": ds.hash, "fit_run": rid,
                        "feature_selection": {"mode": features, "corr_threshold": corr_threshold,
-                                             "run": rid, "selected": feats},
+                                             "run": rid if features == "select" else None, "selected": feats,
+                                             "reports": {t: v.get("report") for t, v in sel_info.items()
+                                                         if v.get("report")}},
                        "seed": seed, **{k: v for k, v in base.items() if k != "calibration"}}
             vdict = veh.to_dict()
             plant = save_plant(name, vdict, effects=effects, residuals=chosen_models,

@@ -137,6 +137,14 @@ def test_calibrate_select_fit_show(home):
     assert np.all(np.isfinite(o["coolant_temp_c"])) and np.all(o["fuel_rate_gps"] >= 0)
     assert not np.allclose(o["coolant_temp_c"], o["coolant_temp_dynamic_c"])
 
+    # a select-features report can be the feature list (lineage names the report)
+    fit2 = _json("fit-residual", "--dataset", "toy", "--model", "mlp", "--target", "coolant", "--split", _split(),
+                 "--max-epochs", "2", "-M", "2", "--history", "off", "--name", "hybrid-rep",
+                 "--features", f"coolant=@{sel['report_dir']}", "--json")
+    assert fit2["features"]["coolant"] == sel["selected"]
+    rep = _json("plant", "show", "hybrid-rep", "--json")
+    assert rep["lineage"]["feature_selection"]["reports"]["coolant"].endswith("selection.json")
+
     show = _json("plant", "show", "hybrid", "--json")
     assert show["lineage"]["dataset_hash"] and show["lineage"]["fit_run"] == fit["run_id"]
     assert show["lineage"]["base_plant"] == "toy-calibrated@v1"
