@@ -25,6 +25,13 @@ def _print_table(res):
                 if r["mode"] == mode and (mode == "one_step" or r["model"] not in ("dynamic", "quasi_static", "average")):
                     typer.echo(f"{r['model']:14s} {mode:9s} {r['mae']:9.4f} {r['mse']:10.5f} {r['mre']:7.4f}")
         typer.echo(f"chosen for the plant (lowest free-running validation MAE): {res['chosen'].get(target)}")
+        for fam, inf in (res.get("info", {}).get(target) or {}).items():
+            extra = ""
+            if inf.get("n_train_samples") is not None:
+                extra = f", trained on {inf['n_train_samples']} of {inf['n_available_samples']} windows (subsample)"
+            typer.echo(f"  {fam}: residual history {'on' if inf.get('use_history') else 'off'}"
+                       f"{', streaming' if inf.get('streaming') else ''}, {inf.get('n_epochs') or '-'} epochs, "
+                       f"fit {inf.get('fit_s', 0):.1f} s{extra}")
     for k, v in res.get("headline", {}).items():
         typer.echo(f"{k}: {v}")
     p = res["plant"]

@@ -93,3 +93,32 @@ def coolant_on_log(path, *, vehicle="paper_phev", families=("svm", "mlp", "rnn",
             "comparison": res["comparison"], "chosen": res["chosen"], "info": res["info"],
             "torque": "estimated from road load (paper_phev parameters), idle floor %.1f kW" % IDLE_LOAD_KW,
             "split": "by WLTC phase: train low+medium, validation high, test extra high"}
+
+
+def main(argv=None) -> int:
+    """``python -m phevcal.residual.realdata [LOG] [--json]``: the figures of the README."""
+    import argparse
+    import json
+    import sys
+
+    ap = argparse.ArgumentParser(description="coolant correction on the real co2mpas hybrid warm-up log")
+    ap.add_argument("log", nargs="?", default="tests/data/measured/co2mpas_demo_hybrid_wltp_h.csv")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    import torch
+    torch.set_num_threads(1)
+    r = coolant_on_log(a.log, progress=lambda m: print(m, file=sys.stderr))
+    if a.json:
+        print(json.dumps(r, indent=2, default=str))
+        return 0
+    print(f"{r['log']}: split {r['split']}; {r['torque']}")
+    print(f"nominal physics MAE by phase (degC): {r['nominal_physics_mae_c']}")
+    for x in r["comparison"]:
+        if x["mode"] == "free_run" and x["model"] != "quasi_static" and x["model"] != "average":
+            print(f"  {x['model']:8s} {x['split']:10s} free-run MAE {x['mae']:.3f} degC")
+    print(f"chosen on validation: {r['chosen']['coolant']}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
