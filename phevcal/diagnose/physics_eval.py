@@ -130,14 +130,21 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
     """
     say = progress or (lambda m: None)
     tests = list(ds.tests)
-    if len(tests) < 2:
+    if len(tests) < 3:
         raise PhevcalError(f"dataset {getattr(ds, 'ref', ds)} has {len(tests)} test(s); the diagnosis "
                            "cross-validates by whole tests", fix="give a dataset with at least three tests")
     if heldout is None:
         heldout = [t for t in tests if (cycle_of(ds, t) or "") in HELDOUT_CYCLES]
         if not heldout or len(heldout) == len(tests):
             heldout = tests[-1:]
+    unknown = [t for t in heldout if t not in tests]
+    if unknown:
+        raise PhevcalError(f"held-out test(s) {unknown} are not in dataset {getattr(ds, 'ref', ds)}",
+                           channel="--heldout", fix=f"use test ids of the dataset: {tests}")
     fit = [t for t in tests if t not in heldout]
+    if len(fit) < 2:
+        raise PhevcalError(f"only {len(fit)} fit test(s) left after holding out {list(heldout)}",
+                           channel="--heldout", fix="hold out fewer tests (cross-validation needs two fit tests)")
     prepared, info = {}, {"targets": {}, "fit_tests": fit, "heldout_tests": list(heldout), "dt_s": dt_s}
     for tid in tests:
         logged = _to_step(ds.frame(tid), dt_s)

@@ -197,3 +197,5 @@ def test_bad_input(home):
     assert r.exit_code != 0 and "nope" in r.output
     r = runner.invoke(app, ["diagnose", "--plant", "nominal", "--dataset", "planted", "--target", "torque"])
     assert r.exit_code != 0
+    r = runner.invoke(app, ["diagnose", "--plant", "nominal@v1", "--dataset", "planted", "--heldout", "nosuch"])
+    assert r.exit_code == 2 and "nosuch" in r.output and "--heldout" in r.output
