@@ -58,7 +58,7 @@ def export_onnx(handle, tmp: Path, *, agents=None, seed: int = 0, log=None) -> d
     import onnx
 
     from phevcal.env.agents import load_agent
-    from phevcal.export.onnx_export import policy_max_error, policy_to_onnx, residual_max_error, residual_to_onnx
+    from phevcal.export.onnx_export import policy_errors, policy_to_onnx, residual_max_error, residual_to_onnx
 
     log = log or (lambda m: None)
     rng = np.random.default_rng(seed)
@@ -82,16 +82,20 @@ def export_onnx(handle, tmp: Path, *, agents=None, seed: int = 0, log=None) -> d
         man = dict(pol.manifest, ref=f"{p.parent.name}@{p.name}")
         model = policy_to_onnx(pol, man)
         obs = rng.uniform(-2.0, 2.0, size=(256, int(man["observation_dim"])))
-        err = policy_max_error(model, pol, obs)
-        if not err <= ONNX_TOL:
-            raise PhevcalError(f"ONNX of agent '{man['ref']}' differs from the original by {err:.2e}",
-                               channel=man["ref"], fix="report this: the exporter does not reproduce this policy")
+        half = 0.5 * (float(man["action_high"]) - float(man["action_low"]))
+        err, rel = policy_errors(model, pol, obs, half)
+        if not rel <= ONNX_TOL:
+            raise PhevcalError(f"ONNX of agent '{man['ref']}' differs from the original by {err:.2e} "
+                               f"({rel:.2e} of the action half-range)", channel=man["ref"],
+                               fix="report this: the exporter does not reproduce this policy")
         name = f"policy_{p.parent.name}_{p.name}.onnx"
         onnx.save(model, str(tmp / name))
         files.append({"file": name, "kind": "policy", "agent": man["ref"], "strategy": man["strategy"],
-                      "observation_dim": man["observation_dim"], "max_abs_error": err,
-                      "check": "256 seeded observations uniform in [-2, 2]"})
-        log(f"export: {name} ({man['strategy']}) max |onnx - original| = {err:.2e}")
+                      "observation_dim": man["observation_dim"], "max_abs_error": err, "max_normalised_error": rel,
+                      "check": "256 seeded observations uniform in [-2, 2]; |d| / action half-range <= 1e-5 "
+                               "(the actor's [-1, 1] output space)"})
+        log(f"export: {name} ({man['strategy']}) max |onnx - original| = {err:.2e} "
+            f"({rel:.2e} of the action half-range)")
     if not files:
         raise PhevcalError(f"plant '{handle.ref}' has no residual models and no agents to export as ONNX",
                            channel="--plant", fix="export a hybrid plant artifact, or train an agent on this plant "

@@ -316,8 +316,19 @@ def policy_to_onnx(policy, manifest: dict):
                      "phevcal_version": getattr(phevcal, "__version__", "0")})
 
 
-def policy_max_error(model, policy, obs: np.ndarray) -> float:
+def policy_errors(model, policy, obs: np.ndarray, half_range: float = 1.0) -> tuple[float, float]:
+    """(max |onnx - original| in the action's unit, the same divided by the action's half-range).
+
+    The second is the error in the policy's own normalised action space [-1, 1] (the TD3 actor's
+    tanh output, which SB3 then maps onto [low, high]); both graphs compute in float32, so for an
+    engine-power action (0..120 kW: half-range 60 kW) one float32 ulp of the actor output is already
+    ~1e-5 kW. The export check uses the normalised error."""
     sess = session(model)
-    got = sess.run(None, {"obs": np.asarray(obs, np.float32)})[0].reshape(-1)
+    got = sess.run(None, {"obs": np.asarray(obs, np.float32)})[0].reshape(-1).astype(np.float64)
     ref = np.array([float(np.asarray(policy(o), float).reshape(-1)[0]) for o in np.asarray(obs, np.float32)])
-    return float(np.max(np.abs(got - ref)))
+    d = float(np.max(np.abs(got - ref)))
+    return d, d / float(half_range)
+
+
+def policy_max_error(model, policy, obs: np.ndarray) -> float:
+    return policy_errors(model, policy, obs)[0]
