@@ -82,7 +82,8 @@ def simulate(vehicle, theta, batch, dt_s):
 def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=None, paths=None) -> dict:
     """``paths``: the thermal parameters to fit (default all of PATHS); the others stay nominal."""
     say = progress or (lambda m: None)
-    if any("coolant_temp_c" not in frames[t] or "eng_torque_nm" not in frames[t] for t in train):
+    need = ("coolant_temp_c", "eng_torque_nm", "eng_speed_rpm")
+    if any(c not in frames[t] or frames[t][c].isna().all() for t in train for c in need):
         return {"skipped": {"group": "thermal", "reason": "coolant_temp_c / eng_torque_nm missing"}}
     say(f"calibrating thermal on {len(train)} training tests (batched coolant simulation)")
     tr = _batch(_inputs(vehicle, ds, train, frames, dt_s))

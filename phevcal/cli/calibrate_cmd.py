@@ -71,6 +71,10 @@ def command(
         else:
             cal["groups"].append(th)
             cal["parameters"].update(th["parameters"])
+    if not cal["groups"]:
+        why = "; ".join(f"{x['group']}: {x['reason']}" for x in cal["skipped"])
+        raise PhevcalError(f"no parameter group is identifiable from these logs ({why})", file=ds.path,
+                           fix="ingest logs with the engine channels (see docs/CHANNELS.md)")
     applied = apply_calibration(vdict, cal)
     try:
         VehicleParams.from_dict(applied)

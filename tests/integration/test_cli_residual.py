@@ -179,3 +179,14 @@ def test_tampered_plant_show_is_refused(home):
     path.write_text('{"dt_s": 0.5}')
     r = runner.invoke(app, ["plant", "show", "physics"])
     assert r.exit_code != 0 and "hash mismatch" in r.output
+
+
+def test_calibrate_on_logs_without_engine_channels_is_clear(home):
+    d3 = sorted((Path(__file__).resolve().parents[1] / "data" / "measured").glob("d3_2018_camry_*.txt"))
+    r = runner.invoke(app, ["ingest", *map(str, d3), "--name", "camry", "--json"])
+    assert r.exit_code == 0, r.output
+    plants = Path(os.environ["PHEVCAL_HOME"]) / "plants"
+    before = sorted(p.name for p in plants.iterdir()) if plants.exists() else []
+    r = runner.invoke(app, ["calibrate", "--dataset", "camry", "--split", "train=udds;validation=hwfet;test=us06"])
+    assert r.exit_code == 2 and "no parameter group is identifiable" in r.output
+    assert (sorted(p.name for p in plants.iterdir()) if plants.exists() else []) == before
