@@ -22,11 +22,6 @@ from phevcal.errors import PhevcalError
 COOLANT_DYNAMIC = "coolant_dynamic_c"
 
 
-def _col(out: dict, name: str, B: int):
-    v = out[name]
-    return np.broadcast_to(np.asarray(v, dtype=np.float64), (B,))
-
-
 class HybridPlant:
     """Same interface as PhysicsPlant: ``reset(...) -> state``, ``step(...) -> dict``, ``.state``."""
 
@@ -58,42 +53,49 @@ class HybridPlant:
             s.reset()
         return self.physics.reset(**kwargs)
 
-    def _features(self, out: dict, names, coolant_corrected):
-        cols = []
-        for n in names:
-            if n == COOLANT_DYNAMIC:
-                cols.append(_col(out, "coolant_temp_c", self.B))
-            elif n == "coolant_temp_c":
-                cols.append(coolant_corrected)
-            elif n in out:
-                cols.append(_col(out, n, self.B))
-            else:
-                raise PhevcalError(f"the plant does not produce the residual feature '{n}'", channel=n,
-                                   fix="re-fit the residual model with features the plant outputs")
-        return np.stack(cols, axis=1)
+    def _check_features(self, out: dict):
+        for t, m in self.residuals.items():
+            for n in m.features:
+                if n not in (COOLANT_DYNAMIC, "coolant_temp_c") and n not in out:
+                    raise PhevcalError(f"the plant does not produce the residual feature '{n}'", channel=n,
+                                       fix="re-fit the residual model with features the plant outputs")
+        self._checked = True
+
+    def _features(self, out: dict, names, t_dyn, t_cor):
+        cols = [t_dyn if n == COOLANT_DYNAMIC else (t_cor if n == "coolant_temp_c" else out[n]) for n in names]
+        if self.batch is None:
+            return np.array(cols, dtype=np.float64).reshape(1, -1)
+        return np.stack(cols, axis=1).astype(np.float64, copy=False)
 
     def step(self, speed_mps, accel_mps2, p_bat_req_kw, mode_req=None) -> dict:
-        out = dict(self.physics.step(speed_mps, accel_mps2, p_bat_req_kw, mode_req))
+        out = self.physics.step(speed_mps, accel_mps2, p_bat_req_kw, mode_req)
         if not self.residuals:
             return out
+        out = dict(out)
+        if not getattr(self, "_checked", False):
+            self._check_features(out)
         scalar = self.batch is None
-        t_dyn = _col(out, "coolant_temp_c", self.B)
+        t_dyn = out["coolant_temp_c"]
         t_cor = t_dyn
         if "coolant" in self._steppers:
             m = self.residuals["coolant"]
-            d_t = self._steppers["coolant"].step(self._features(out, m.features, t_dyn))
-            t_cor = t_dyn + d_t
-        m_a = _col(out, "fuel_rate_gps", self.B)
+            d_t = self._steppers["coolant"].step(self._features(out, m.features, t_dyn, t_dyn))
+            t_cor = t_dyn + (float(d_t[0]) if scalar else d_t)
+        m_a = out["fuel_rate_gps"]
         m_cor = m_a
         if "fuel" in self._steppers:
             m = self.residuals["fuel"]
-            gate = _col(out, "eng_on", self.B).astype(bool) if "eng_on" in out else m_a > 0
-            d_m = self._steppers["fuel"].step(self._features(out, m.features, t_cor), gate)
-            m_cor = np.where(gate, np.maximum(m_a + d_m, 0.0), m_a)
-        out["coolant_temp_dynamic_c"] = out["coolant_temp_c"]
-        out["fuel_rate_physics_gps"] = out["fuel_rate_gps"]
-        out["coolant_temp_c"] = float(t_cor[0]) if scalar else t_cor
-        out["fuel_rate_gps"] = float(m_cor[0]) if scalar else m_cor
+            gate = out["eng_on"] if "eng_on" in out else (np.asarray(m_a) > 0)
+            gate_arr = np.asarray(gate, bool).reshape(-1)
+            d_m = self._steppers["fuel"].step(self._features(out, m.features, t_dyn, t_cor), gate_arr)
+            if scalar:
+                m_cor = max(m_a + float(d_m[0]), 0.0) if gate_arr[0] else m_a
+            else:
+                m_cor = np.where(gate_arr, np.maximum(m_a + d_m, 0.0), m_a)
+        out["coolant_temp_dynamic_c"] = t_dyn
+        out["fuel_rate_physics_gps"] = m_a
+        out["coolant_temp_c"] = t_cor
+        out["fuel_rate_gps"] = m_cor
         return out
 
 
