@@ -383,6 +383,7 @@ def _curves(st: StepData):
                 strat = ag.get("strategy") or cfg.get("strategy") or st.name
                 tau = ag.get("tau", cfg.get("tau"))
                 lab = f"{strat} (τ={tau:g})" if isinstance(tau, (int, float)) else str(strat)
+                lab = f"{st.name}: {lab}"          # agents of different steps are different runs
                 out.append((lab, pts))
     if out:
         return out
