@@ -20,7 +20,8 @@ def list_(as_json: bool = JSON_OPT):
 
     rows = list_plants()
 
-    def human(rows):
+    def human(res):
+        rows = res["plants"]
         if not rows:
             typer.echo("no plants (make one with 'phevcal plant create' or 'phevcal fit-residual')")
         for r in rows:
@@ -41,7 +42,7 @@ def show(ref: str = typer.Argument(..., help="NAME, NAME@VERSION or a plant dire
     m = info["manifest"]
     res = {"name": m["name"], "version": m["version"], "path": info["path"], "created_utc": m.get("created_utc"),
            "content_hash": m.get("content_hash"), "files": m["files"], "dt_s": info["plant"].get("dt_s"),
-           "vehicle": info["vehicle"].get("name"), "effects": info["effects"],
+           "vehicle": (info["vehicle"].get("spec") or info["vehicle"]).get("name"), "effects": info["effects"],
            "residuals": info["residual_specs"], "calibration": info["calibration"],
            "metrics": info["metrics"], "lineage": info["lineage"]}
 

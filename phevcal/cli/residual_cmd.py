@@ -28,7 +28,8 @@ def _print_table(res):
         for fam, inf in (res.get("info", {}).get(target) or {}).items():
             extra = ""
             if inf.get("n_train_samples") is not None:
-                extra = f", trained on {inf['n_train_samples']} of {inf['n_available_samples']} windows (subsample)"
+                sub = "subsample" if inf["n_train_samples"] < inf["n_available_samples"] else "all of them"
+                extra = f", trained on {inf['n_train_samples']} of {inf['n_available_samples']} windows ({sub})"
             typer.echo(f"  {fam}: residual history {'on' if inf.get('use_history') else 'off'}"
                        f"{', streaming' if inf.get('streaming') else ''}, {inf.get('n_epochs') or '-'} epochs, "
                        f"fit {inf.get('fit_s', 0):.1f} s{extra}")

@@ -149,6 +149,10 @@ def test_calibrate_select_fit_show(home):
     assert show["lineage"]["dataset_hash"] and show["lineage"]["fit_run"] == fit["run_id"]
     assert show["lineage"]["base_plant"] == "toy-calibrated@v1"
     assert set(show["residuals"]) == {"coolant", "fuel"}
+    r = runner.invoke(app, ["plant", "list"])
+    assert r.exit_code == 0 and "hybrid@v1" in r.output and "toy-calibrated@v1" in r.output
+    r = runner.invoke(app, ["plant", "show", "hybrid"])
+    assert r.exit_code == 0 and "residual fuel" in r.output
     lst = _json("plant", "list", "--json")
     assert {(p["name"], p["version"]) for p in lst["plants"]} >= {("hybrid", "v1"), ("toy-calibrated", "v1")}
     runs = _json("runs", "list", "--json")
