@@ -99,8 +99,23 @@ class LocalExecutor(Executor):
         except BaseException:
             for f in futs:
                 f.cancel()
+            self._terminate()          # Ctrl-C / a failed task: stop the other workers now
             raise
         return out
+
+    def _terminate(self):
+        if self._pool is None:
+            return
+        procs = list(getattr(self._pool, "_processes", {}).values())
+        for p in procs:
+            try:
+                p.terminate()
+            except Exception:  # noqa: BLE001
+                pass
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            p.join(timeout=10)
+        self._pool = None
 
     def shutdown(self):
         if self._pool is not None:

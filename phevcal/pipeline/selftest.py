@@ -77,3 +77,13 @@ def sleep(params: dict, inputs: dict) -> dict:
     (root / "sleeping").write_text(str(os.getpid()))
     time.sleep(float(params.get("seconds", 30)))
     return {"result": {"slept_s": float(params.get("seconds", 30))}}
+
+
+def fail_fast_or_sleep(x: int) -> int:
+    """Task for the executor test: item 0 fails at once, the others would sleep 60 s."""
+    import time
+    if x == 0:
+        time.sleep(0.5)
+        raise ValueError("item 0 fails")
+    time.sleep(60)
+    return x

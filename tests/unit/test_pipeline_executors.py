@@ -96,3 +96,14 @@ def test_ray_gives_the_same_results_in_ray_workers(tmp_path):
     assert [r["test_mae"] for r in got] == [r["test_mae"] for r in want]
     assert all(r["where"]["ray_worker"] for r in got)                     # ran inside Ray workers
     assert all(r["where"]["pid"] != doc["driver_pid"] for r in got)
+
+
+def test_a_failing_task_stops_the_other_workers_at_once():
+    import time
+    from phevcal.pipeline.selftest import fail_fast_or_sleep
+    ex = LocalExecutor(workers=2)
+    t0 = time.monotonic()
+    with pytest.raises(ValueError, match="item 0 fails"):
+        ex.map(fail_fast_or_sleep, [0, 1])
+    ex.shutdown()
+    assert time.monotonic() - t0 < 45          # the sleeping worker was terminated, not waited for
