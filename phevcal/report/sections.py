@@ -500,6 +500,15 @@ def comparison_section(data: ReportData) -> Section:
     st0 = recs[0][0]
     heads, rows = comparison_rows([r for _, r in recs])
     sec.html.append(table(heads, rows))
+    target = ((st0.result or {}).get("meta") or {}).get("soc_target_frac")
+    if target is not None:
+        off = sorted({f"{r.get('strategy')}" for _, r in recs
+                      if r.get("final_soc_frac") is not None and abs(r["final_soc_frac"] - target) > 0.05})
+        if off:
+            sec.html.append(f"<p class='missing'>Charge not sustained by {esc(', '.join(off))}: final SOC more "
+                            f"than 0.05 from the target {fmt(target)} [-]. Their SOC-corrected fuel economy "
+                            "extrapolates the correction far from the target and is not comparable with the "
+                            "charge-sustaining strategies.</p>")
     traces = {}
     for st, _ in recs:
         traces.update(_traces(st.result))
