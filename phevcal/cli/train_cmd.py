@@ -58,6 +58,8 @@ def command(
     soc0_spread: float = typer.Option(0.0, "--soc0-spread", help="Initial SOC drawn uniformly within target +- this."),
     gradient_steps: int = typer.Option(1, "--gradient-steps", min=1, help="TD3 updates per train_freq decisions."),
     train_freq: int = typer.Option(1, "--train-freq", min=1, help="Decisions between TD3 update rounds."),
+    n_steps: int = typer.Option(1, "--n-steps", min=1, max=500, help="n-step TD targets (1: the paper's one-step TD3; "
+                                                                   "20 for short budgets, see control/README.md)."),
     buffer_size: int = typer.Option(1_000_000, "--buffer-size", min=1000, help="Replay buffer (Table 3: 1e6)."),
     checkpoint_every: int = typer.Option(10, "--checkpoint-every", min=1, help="Episodes between checkpoints."),
     n_envs: int = typer.Option(1, "--n-envs", min=1, help="Episodes run in lockstep on one batched plant (1: the "
@@ -87,7 +89,7 @@ def command(
         for s in seed_list:
             cfg = TrainConfig(strategy=strategy, cycle=cycle, episodes=episodes, tau=t, seed=s, decision_s=decision_s,
                               soc_target_frac=soc_target, soc0_spread_frac=soc0_spread, gradient_steps=gradient_steps,
-                              train_freq=train_freq, buffer_size=buffer_size, checkpoint_every=checkpoint_every,
+                              train_freq=train_freq, n_steps=n_steps, buffer_size=buffer_size, checkpoint_every=checkpoint_every,
                               n_envs=n_envs)
             nm = name or f"{strategy}-{cyc.name}-tau{t:g}-s{s}"
             if name and (len(taus) > 1 or len(seed_list) > 1):

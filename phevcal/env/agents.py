@@ -6,6 +6,10 @@ critic hidden layers 200-150-100-50. Exploration: Gaussian action noise of std
 ``action_noise_frac`` x the action range (the paper gives an "exploration ratio 0.001" without
 saying what it scales; we state ours: 0.1 of the range). Target policy noise 0.2 x range/2 (SB3's
 default in its normalised action space). Updates: ``train_freq`` decisions, ``gradient_steps`` updates.
+``n_steps`` > 1: n-step TD targets (SB3's ``NStepReplayBuffer``; not in Table 3, whose TD3 is one-step,
+which stays the default): a short budget of a few thousand updates with Polyak 0.005 gives the
+critic only ~(updates x 0.005) Bellman backups, too few to carry the delayed SOC penalty of Eq. (25)
+back over gamma's horizon (phevcal/control/README.md, "Why n-step").
 
 Training state survives interruption: every ``checkpoint_every`` episodes the model, the filled
 part of the replay buffer, the learning curve and the RNG-relevant counters go to ``work_dir``;
@@ -50,6 +54,7 @@ class TrainConfig:
     target_policy_noise: float = 0.2
     action_noise_frac: float = 0.1
     train_freq: int = 1
+    n_steps: int = 1           # n-step TD targets (SB3 NStepReplayBuffer); 1 = one-step TD3
     gradient_steps: int = 1
     learning_starts_episodes: float = 1.0   # per env: SB3's uniform-random warm-up (one lockstep round when batched)
     checkpoint_every: int = 10
@@ -109,7 +114,12 @@ def _td3(env, cfg: TrainConfig):
         from stable_baselines3.common.noise import VectorizedActionNoise
         noise = VectorizedActionNoise(noise, cfg.n_envs)
     steps_per_ep = int(np.ceil(env.n / env.hold))
-    return TD3("MlpPolicy", env, learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size,
+    nstep = {}
+    if cfg.n_steps > 1:   # explicit, so that a resumed model (TD3.load) rebuilds the same buffer without warnings
+        from stable_baselines3.common.buffers import NStepReplayBuffer
+        nstep = {"replay_buffer_class": NStepReplayBuffer,
+                 "replay_buffer_kwargs": {"n_steps": int(cfg.n_steps), "gamma": cfg.gamma}}
+    return TD3("MlpPolicy", env, **nstep, learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size,
                learning_starts=int(cfg.learning_starts_episodes * steps_per_ep * max(1, cfg.n_envs)),
                batch_size=cfg.batch_size,
                tau=cfg.polyak_tau, gamma=cfg.gamma, train_freq=cfg.train_freq, gradient_steps=cfg.gradient_steps,

@@ -69,3 +69,19 @@ def test_agent_artifact_refuses_another_plant(cyc, tmp_path):
     assert 0.5 <= float(pol(obs)[0]) <= 2.0
     with pytest.raises(PhevcalError, match="trained on plant"):
         load_agent(tmp_path / "agent" / "v1", _handle("b" * 64))
+
+
+def test_n_step_targets_reach_td3_and_survive_resume(cyc, tmp_path):
+    from stable_baselines3.common.buffers import NStepReplayBuffer
+    part = train(_cfg(cyc, n_steps=5), _handle(), work_dir=tmp_path / "n", max_episodes_this_call=1)
+    rb = part["model"].replay_buffer
+    assert isinstance(rb, NStepReplayBuffer) and rb.n_steps == 5 and rb.gamma == 0.995
+    rest = train(_cfg(cyc, n_steps=5), _handle(), work_dir=tmp_path / "n")
+    # the resumed learner (not the re-loaded best policy) still uses 5-step targets
+    from stable_baselines3 import TD3
+    resumed = TD3.load(tmp_path / "n" / "model.zip", device="cpu")
+    assert resumed.replay_buffer_class is NStepReplayBuffer and resumed.replay_buffer_kwargs["n_steps"] == 5
+    assert rest["resumed_from"] == 1 and rest["done"]
+    # one-step TD3 (the paper's) stays the default
+    one = train(_cfg(cyc, episodes=1), _handle(), work_dir=tmp_path / "o")
+    assert not isinstance(one["model"].replay_buffer, NStepReplayBuffer)
