@@ -605,6 +605,21 @@ def sil_section(data: ReportData) -> Section:
                      m.get("deadline_misses"), m.get("fuel_diff_pct")])
     sec.html.append(table(["run", "strategy", "cycle", "latency median [ms]", "latency p99 [ms]", "latency max [ms]",
                            "deadline misses [count]", "fuel vs offline [%]"], rows))
+    for r in runs[:4]:                      # latency histograms from the runs' result.json artifacts
+        art = next((a for a in r.get("artifacts") or [] if a.get("kind") == "sil"), None)
+        try:
+            doc = json.loads(Path(art["path"]).read_text()) if art else {}
+        except (OSError, ValueError):
+            doc = {}
+        h = doc.get("latency_hist") or {}
+        if h.get("edges_s") and h.get("counts"):
+            edges = [1e3 * e for e in h["edges_s"]]
+            labels = [f"{a:.2g}-{b:.2g}" for a, b in zip(edges[:-1], edges[1:])]
+            sec.source = sec.source or f"sil run {r['id']} ({art['path']})"
+            sec.figures.append(Figure(f"sil_latency_run{r['id']}", F.bars(
+                labels, {"control steps": h["counts"]}, ylabel="control steps [count]",
+                title=f"SIL run {r['id']}: controller latency [ms]", provenance=f"sil run {r['id']}; {art['path']}"),
+                f"Latency of every control step of SIL run {r['id']} (bins in ms)."))
     sec.filled = True
     return sec
 

@@ -94,3 +94,23 @@ def test_report_cli_json_and_compare(example, monkeypatch):
     assert r.exit_code == 0, r.output
     rows = json.loads(r.stdout)["metrics"]
     assert rows and all(x["diff"] in (0, None) for x in rows)
+
+
+def test_sil_section_draws_the_latency_histogram_of_recorded_runs(tmp_path):
+    from phevcal.tracking import Store
+    st = Store(tmp_path / "phevcal.db")
+    res = tmp_path / "sil" / "result.json"
+    res.parent.mkdir()
+    res.write_text(json.dumps({"latency_hist": {"edges_s": [0, 0.001, 0.002, 0.005], "counts": [1700, 90, 10]}}))
+    st.record_run("sil", params={"strategy": "rb", "cycle": "wltc"},
+                  metrics={"latency_median_ms": 0.4, "latency_p99_ms": 1.9, "latency_max_ms": 4.1,
+                           "deadline_misses": 0, "fuel_diff_pct": 0.02},
+                  artifacts=[("sil", str(res), "x")])
+    prid = st.start_run("pipeline", {"pipeline": "p"}, [])
+    st.log_params(prid, {"steps": {}})
+    st.finish_run(prid, "finished")
+    info = build_report(st, pipeline_run=prid, out_dir=tmp_path / "r")
+    sil = next(s for s in info["sections"] if s["id"] == "sil")
+    assert sil["filled"] and sil["figures"] == ["sil_latency_run1"]
+    assert _png_std(Path(info["figures"][0]).read_bytes()) > 0.02
+    assert "latency p99 [ms]" in Path(info["html"]).read_text()
