@@ -12,12 +12,12 @@ from phevcal.cli.common import JSON_OPT, emit, handle_errors, log
 DEMO_PIPELINE = "pipelines/demo.toml"
 
 
-def _report_info(summary: dict) -> dict | None:
+def _report_info(summary: dict, db=None) -> dict | None:
     """The report step's result (fresh or reused) of a pipeline summary."""
     from phevcal.tracking import Store
     for s in summary["steps"]:
         if s["stage"] == "report" and s["run_id"]:
-            run = Store().get_run(s["run_id"])
+            run = Store(db).get_run(s["run_id"])
             rp = (run.get("params") or {}).get("result_path")
             if rp and Path(rp).exists():
                 return json.loads(Path(rp).read_text())
@@ -57,7 +57,7 @@ def command(
     summary, code = run_pipeline(pipeline, as_json=as_json, dry_run=False, only=None, force=force, db=db,
                                  executor=executor, address=address, workers=workers,
                                  argv=["phevcal", *sys.argv[1:]], emit_result=False)
-    info = _report_info(summary)
+    info = _report_info(summary, db)
 
     def human(r):
         print_summary(r)

@@ -28,7 +28,7 @@ def command(
     pipeline: str = typer.Option(None, "--pipeline", help="The latest run of this pipeline (e.g. demo, paper)."),
     out: Path = typer.Option(None, "--out", help="Output directory (default artifacts/reports/<pipeline>)."),
     compare: list[str] = typer.Option(None, "--compare", help="Two run ids: metrics side by side instead "
-                                      "(same as 'phevcal gc compare A B')."),
+                                      "(same as 'phevcal gc --compare A,B')."),
     db: Path = typer.Option(None, "--db", help="Tracking store (default $PHEVCAL_DB or artifacts/phevcal.db)."),
     as_json: bool = JSON_OPT,
 ):

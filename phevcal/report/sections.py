@@ -595,7 +595,7 @@ def sil_section(data: ReportData) -> Section:
     sec = Section("sil", "Software-in-the-loop over CAN")
     runs = data.extra_runs.get("sil") or []
     if not runs:
-        sec.missing = "No data yet: no finished 'phevcal sil' run in the tracking store (issue 8 adds it)."
+        sec.missing = "No data yet: no finished 'phevcal sil' run in the tracking store (run 'phevcal sil' to add one)."
         return sec
     rows = []
     for r in runs:
