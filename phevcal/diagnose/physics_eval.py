@@ -47,18 +47,8 @@ def _to_step(frame: pd.DataFrame, dt_s: float) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def cycle_of(ds, tid: str) -> str | None:
-    rec = ds.test(tid)
-    c = rec.get("cycle")
-    if isinstance(c, dict):
-        c = c.get("cycle") or c.get("name")
-    if c:
-        return str(c).lower()
-    low = tid.lower()
-    for name in ("nedc", "udds", "hwfet", "us06", "wltc", "ftp75"):
-        if name in low:
-            return name
-    return None
+# The cycle a test drove: the residual room's rule, one implementation.
+from phevcal.residual.targets import cycle_of  # noqa: E402,F401
 
 
 def signals_of(f: pd.DataFrame, dt_s: float) -> pd.DataFrame:
