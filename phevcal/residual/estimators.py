@@ -299,6 +299,26 @@ def _torch_net(cell: str, n_in: int, hidden: int):
     return Net()
 
 
+class _BestWeights:
+    """Early stopping on a validation loss: keep the best weights, stop after ``patience`` misses."""
+
+    def __init__(self, patience: int):
+        self.patience, self.best_loss, self.state, self.bad = patience, np.inf, None, 0
+
+    def update(self, net, loss: float) -> bool:
+        """Record ``loss`` for ``net``'s current weights; True when training should stop."""
+        if loss < self.best_loss - 1e-12:
+            self.state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            self.best_loss, self.bad = loss, 0
+            return False
+        self.bad += 1
+        return self.bad >= self.patience
+
+    def restore(self, net) -> None:
+        if self.state is not None:
+            net.load_state_dict(self.state)
+
+
 class _TorchResidual(_ResidualEstimator):
     cell = "lstm"
 
@@ -329,7 +349,7 @@ class _TorchResidual(_ResidualEstimator):
             Xv, yv = _check_windows(X_val, y_val)
             Xvt = torch.as_tensor(self._xs(Xv), dtype=torch.float32)
             yvt = torch.as_tensor((yv - self.y_mean_) / self.y_std_, dtype=torch.float32)
-        best_state, best_loss, bad = None, np.inf, 0
+        early = _BestWeights(self.patience)
         self.val_curve_ = []
         n = Xt.shape[0]
         bs = int(min(self.batch_size, n))
@@ -347,15 +367,9 @@ class _TorchResidual(_ResidualEstimator):
                 with torch.no_grad():
                     vl = float(torch.mean((net(Xvt) - yvt) ** 2)) * self.y_std_ ** 2
                 self.val_curve_.append(vl)
-                if vl < best_loss - 1e-12:
-                    best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-                    best_loss, bad = vl, 0
-                else:
-                    bad += 1
-                    if bad >= self.patience:
-                        break
-        if best_state is not None:
-            net.load_state_dict(best_state)
+                if early.update(net, vl):
+                    break
+        early.restore(net)
         net.eval()
         self.net_ = net
         self.n_epochs_ = epoch + 1
@@ -447,7 +461,7 @@ class _TorchResidual(_ResidualEstimator):
             mp[b, :len(a)] = m
         At, yt, mt = (torch.as_tensor(v, dtype=torch.float32) for v in (Ap, yp, mp))
         L = int(self.tbptt_steps)
-        best_state, best_loss, bad = None, np.inf, 0
+        early = _BestWeights(self.patience)
         self.val_curve_ = []
         self.net_ = net
         for epoch in range(int(self.max_epochs)):
@@ -466,15 +480,9 @@ class _TorchResidual(_ResidualEstimator):
             if val_seqs:
                 vl = self._free_run_mse(val_seqs, feed_back)
                 self.val_curve_.append(vl)
-                if vl < best_loss - 1e-12:
-                    best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-                    best_loss, bad = vl, 0
-                else:
-                    bad += 1
-                    if bad >= self.patience:
-                        break
-        if best_state is not None:
-            net.load_state_dict(best_state)
+                if early.update(net, vl):
+                    break
+        early.restore(net)
         net.eval()
         self._np_cache = None
         self.n_epochs_ = epoch + 1
