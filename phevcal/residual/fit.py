@@ -96,13 +96,18 @@ def _records(target, model, mode, split, meas, pred):
 
 def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), features: dict,
                   n_history: int = 10, seed: int = 0, hyper: dict | None = None,
-                  coolant_target_c: float = 90.0, history: str = "auto", progress=None) -> dict:
+                  coolant_target_c: float = 90.0, history: str = "auto", progress=None,
+                  per_target: dict | None = None) -> dict:
     """Fit every family for every target; return models, comparison records and traces.
 
     ``history``: whether the model sees the residual history (Eq. 15/17). ``on``: yes (the
     paper); ``off``: features only; ``auto``: fit both and keep, per family and target, the one
     with the lower free-running validation MAE (a residual history learned teacher-forced can
     drift when the model runs on its own outputs; validation decides, the test split never does).
+
+    ``per_target`` (optional): ``{target: {"families": [...], "history": ..., "n_history": M,
+    "hyper": {family: {...}}}}`` overrides those settings for one target (any key may be left
+    out). ``phevcal diagnose`` uses it to refit each target's chosen model exactly as it was.
     """
     if history not in HISTORY:
         raise PhevcalError(f"unknown --history '{history}'", channel="--history", fix="use auto, on or off")
@@ -115,7 +120,22 @@ def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), feat
     if "fuel" in targets and "coolant" not in targets and "coolant_temp_c" in features.get("fuel", []):
         pass  # fuel without a coolant model: the fuel model sees the physics coolant (documented)
     _check_inputs(tests, features, targets)
-    hyper = {f: {**DEFAULT_HYPER[f], **((hyper or {}).get(f, {}))} for f in families}
+    per_target = per_target or {}
+    all_fams = list(dict.fromkeys(families + [f for o in per_target.values() for f in o.get("families", [])]))
+    for f in all_fams:
+        if f not in FAMILIES:
+            raise PhevcalError(f"unknown model '{f}'", channel="--model",
+                               fix=f"use one of {', '.join(FAMILIES)} or all")
+    hyper = {f: {**DEFAULT_HYPER[f], **((hyper or {}).get(f, {}))} for f in all_fams}
+
+    def opts(tgt):  # (families, hyper, n_history, history) of one target
+        o = per_target.get(tgt, {})
+        fams = list(o.get("families", families))
+        hy = {f: {**hyper[f], **(o.get("hyper", {}).get(f, {}))} for f in fams}
+        hist = o.get("history", history)
+        if hist not in HISTORY:
+            raise PhevcalError(f"unknown --history '{hist}'", channel="--history", fix="use auto, on or off")
+        return fams, hy, int(o.get("n_history", n_history)), hist
     say = progress or (lambda m: None)
     recs, models, chosen, fit_s, traces, info = [], {}, {}, {}, {}, {}
 
@@ -129,8 +149,9 @@ def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), feat
                 for t in tests}
         base = {"dynamic": dyn, "quasi_static": {k: np.full_like(v, coolant_target_c) for k, v in dyn.items()}}
         base["average"] = {k: 0.5 * (dyn[k] + base["quasi_static"][k]) for k in dyn}
-        res = _fit_target("coolant", tests, data, meas, dyn, base, families, hyper, features["coolant"],
-                          n_history, seed, say, history=history)
+        fams_t, hyper_t, m_t, hist_t = opts("coolant")
+        res = _fit_target("coolant", tests, data, meas, dyn, base, fams_t, hyper_t, features["coolant"],
+                          m_t, seed, say, history=hist_t)
         recs += res["records"]
         models["coolant"], chosen["coolant"], fit_s["coolant"] = res["models"], res["chosen"], res["fit_s"]
         traces["coolant"], info["coolant"] = res["traces"], res["info"]
@@ -151,8 +172,9 @@ def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), feat
         base = {"dynamic": {t["id"]: t["frame"]["fuel_d_gps"].to_numpy(float) for t in tests},
                 "quasi_static": {t["id"]: t["frame"]["fuel_q_gps"].to_numpy(float) for t in tests},
                 "average": m_a}
-        res = _fit_target("fuel", tests, data, meas, m_a, base, families, hyper, features["fuel"],
-                          n_history, seed, say, data_one=data_one, gated=True, history=history)
+        fams_t, hyper_t, m_t, hist_t = opts("fuel")
+        res = _fit_target("fuel", tests, data, meas, m_a, base, fams_t, hyper_t, features["fuel"],
+                          m_t, seed, say, data_one=data_one, gated=True, history=hist_t)
         recs += res["records"]
         models["fuel"], chosen["fuel"], fit_s["fuel"] = res["models"], res["chosen"], res["fit_s"]
         traces["fuel"], info["fuel"] = res["traces"], res["info"]
