@@ -13,8 +13,8 @@ plant step, so that every group is identified from data the logs really hold:
                       power) * gear efficiency = (m k a + crr m g + 0.5 rho cd A v^2) v`` on steps
                       with positive traction above 3 m/s (no friction braking).
 ``fuel_map_scale``    one factor k with ``m_meas = k m^q(logged speed, torque)`` on warm, running
-                      steps. The vehicle parameter set has no such field, so k is reported (with
-                      its uncertainty) and not applied to the plant.
+                      steps, written into the plant as ``engine.fuel_map_scale`` (the nominal
+                      parameter file holds 1.0: the data-sheet map unscaled).
 ``thermal`` (Eq. 10)  thermal mass and heat-transfer coefficients by simulating the coolant
                       with the physics thermal model driven by the logged engine -- only when
                       the physics room offers a replay (phevcal.residual.targets).
@@ -137,9 +137,11 @@ def _road(vd):
 
 
 def _fuel_map(vd, engine_map):
+    k0 = float(vd["engine"].get("fuel_map_scale", 1.0))  # the scale already inside engine_map
+
     def fun(th, f):
         (k,) = th
-        return k * engine_map.fuel_rate_gps(f["eng_speed_rpm"], f["eng_torque_nm"]) - f["fuel_rate_gps"]
+        return (k / k0) * engine_map.fuel_rate_gps(f["eng_speed_rpm"], f["eng_torque_nm"]) - f["fuel_rate_gps"]
 
     def mask(f):
         return (f["eng_speed_rpm"] > 800) & (f["coolant_temp_c"] > 75) & (f["fuel_rate_gps"] > 0.05)
@@ -158,13 +160,13 @@ GROUPS = {
     "road": (["road.crr", "road.cd"],
              ["veh_speed_mps", "eng_torque_nm", "eng_speed_rpm", "gen_torque_nm", "gen_speed_rpm",
               "mot_torque_nm", "mot_speed_rpm"], _road),
-    "fuel_map_scale": (["fuel_map_scale"], ["eng_speed_rpm", "eng_torque_nm", "coolant_temp_c", "fuel_rate_gps"],
+    "fuel_map_scale": (["engine.fuel_map_scale"], ["eng_speed_rpm", "eng_torque_nm", "coolant_temp_c", "fuel_rate_gps"],
                        None),
 }
-NOT_APPLIED = {"fuel_map_scale"}
+NOT_APPLIED: set = set()  # groups/paths fitted but only reported (none since the map scale became a field)
 BOUNDS = {"engine.mvm.mu": (0.0, 2.0), "engine.mvm.xi": (0.05, 5.0), "road.crr": (0.0, 0.05),
           "road.cd": (0.05, 1.0), "engine.mvm.c1": (1e-3, np.inf), "engine.mvm.c3": (0.0, 50.0),
-          "fuel_map_scale": (0.3, 3.0)}
+          "engine.fuel_map_scale": (0.31, 2.99)}
 
 
 def _stack(frames, cols, mask_fn):
@@ -248,7 +250,7 @@ def calibrate(vdict: dict, train_frames, held_frames=(), *, groups=None, engine_
                 skipped.append({"group": g, "reason": "no engine map given"})
                 continue
             fun, mask, unit = _fuel_map(vdict, engine_map)
-            theta0 = [1.0]
+            theta0 = [float(vdict["engine"].get("fuel_map_scale", 1.0))]
         else:
             fun, mask, unit = builder(vdict)
             theta0 = [float(get_path(vdict, p)) for p in paths]

@@ -44,12 +44,14 @@ def show(ref: str = typer.Argument(..., help="NAME, NAME@VERSION or a plant dire
            "content_hash": m.get("content_hash"), "files": m["files"], "dt_s": info["plant"].get("dt_s"),
            "vehicle": (info["vehicle"].get("spec") or info["vehicle"]).get("name"), "effects": info["effects"],
            "residuals": info["residual_specs"], "calibration": info["calibration"],
-           "metrics": info["metrics"], "lineage": info["lineage"]}
+           "metrics": info["metrics"], "lineage": info["lineage"], "migrations": info.get("migrations", [])}
 
     def human(r):
         typer.echo(f"plant {r['name']}@{r['version']}  ({r['path']})")
         typer.echo(f"  created {r['created_utc']}  content {r['content_hash'][:16]}  dt_s={r['dt_s']}")
         typer.echo(f"  vehicle: {r['vehicle']}   declared effects: {len(r['effects'])}")
+        for mg in r["migrations"]:
+            typer.echo(f"  migrated: {mg['field']} = {mg['value']:g} (not in the stored parameters: {mg['reason']})")
         for t, s in r["residuals"].items():
             typer.echo(f"  residual {t}: {s['family']}  M={s['n_history']}  features={', '.join(s['features'])}")
         if r["calibration"]:

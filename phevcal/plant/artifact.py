@@ -175,12 +175,52 @@ def verify_plant(path) -> dict:
     return manifest
 
 
+# Schema migration of the stored vehicle parameters: fields the vehicle schema gained after plants
+# were written. Each: (dotted path under "spec", default -- a value, or a function of the stored spec
+# that reproduces how the plant behaved before the field existed --, why that default).
+VEHICLE_MIGRATIONS = (
+    ("engine.thermal.exhaust_cooldown_tau_s", lambda spec: spec["engine"]["thermal"]["exhaust_temp_tau_s"],
+     "before this field the exhaust cooled with exhaust_temp_tau_s while the engine was off"),
+    ("engine.fuel_map_scale", 1.0, "before this field the fuel map was used unscaled"),
+    ("engine.thermal.coolant_sensor_tau_s", 0.0, "before this field the model had no coolant sensor lag"),
+)
+
+
+def migrate_vehicle(vehicle: dict) -> tuple[dict, list[dict]]:
+    """Fill fields a stored vehicle dict predates (see VEHICLE_MIGRATIONS); return (dict, applied).
+
+    The stored files are not changed (their hashes stay valid); what was filled is returned so
+    the loaded plant can say so (``info["migrations"]``). A field present is never touched.
+    """
+    import copy
+    out = copy.deepcopy(vehicle)
+    spec = out.get("spec") if isinstance(out.get("spec"), dict) else None
+    applied = []
+    if spec is None:
+        return out, applied
+    for path, default, why in VEHICLE_MIGRATIONS:
+        *parents, leaf = path.split(".")
+        node = spec
+        for k in parents:
+            node = node.get(k) if isinstance(node, dict) else None
+        if not isinstance(node, dict) or leaf in node:
+            continue
+        value = float(default(spec) if callable(default) else default)
+        node[leaf] = value
+        applied.append({"field": path, "value": value, "reason": why})
+    return out, applied
+
+
 def read_plant(ref) -> dict:
-    """Resolve, verify, then read everything but the residual weights into a dict."""
+    """Resolve, verify, then read everything but the residual weights into a dict.
+
+    The stored vehicle parameters are migrated to the current schema (``migrate_vehicle``); the
+    fields filled are listed in ``info["migrations"]`` (empty for a current plant).
+    """
     d = refs.resolve("plants", str(ref))
     manifest = verify_plant(d)
-    info = {"path": str(d), "manifest": manifest,
-            "vehicle": json.loads((d / "physics" / "vehicle.json").read_text()),
+    vehicle, migrations = migrate_vehicle(json.loads((d / "physics" / "vehicle.json").read_text()))
+    info = {"path": str(d), "manifest": manifest, "vehicle": vehicle, "migrations": migrations,
             "plant": json.loads((d / "physics" / "plant.json").read_text()),
             "effects": json.loads((d / "effects.json").read_text()),
             "metrics": json.loads((d / "metrics.json").read_text()),

@@ -6,11 +6,29 @@ PhevcalError naming the file, the field and the fix (see :func:`phevcal.vehicles
 
 from __future__ import annotations
 
+import operator
+from typing import ClassVar
+
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+_OPS = {"<": operator.lt, "<=": operator.le}
 
 
 class _M(BaseModel):
+    """A section of the parameter file. ``_order`` lists ordering rules between its fields as
+    ``(chain, why)``: ``chain`` like ``"a < b"`` or ``"a <= b < c"``; one validator checks them all."""
+
     model_config = ConfigDict(extra="forbid", frozen=True)
+    _order: ClassVar[tuple[tuple[str, str], ...]] = ()
+
+    @model_validator(mode="after")
+    def _check_order(self):
+        for chain, why in self._order:
+            tok = chain.split()
+            for i in range(0, len(tok) - 2, 2):
+                if not _OPS[tok[i + 1]](getattr(self, tok[i]), getattr(self, tok[i + 2])):
+                    raise ValueError(f"need {chain}{' ' + why if why else ''}")
+        return self
 
 
 class VehicleBody(_M):
@@ -67,11 +85,7 @@ class EngineMVM(_M):
     lambda_enrich: float = Field(gt=0.6, le=1)
     lambda_enrich_load_frac: float = Field(gt=0.5, lt=1)
 
-    @model_validator(mode="after")
-    def _temps(self):
-        if not self.coolant_cold_ref_c < self.coolant_target_c:
-            raise ValueError("coolant_cold_ref_c must be below coolant_target_c (Eq. 2 divides by their difference)")
-        return self
+    _order = (("coolant_cold_ref_c < coolant_target_c", "(Eq. 2 divides by their difference)"),)
 
 
 class EngineThermal(_M):
@@ -97,14 +111,10 @@ class EngineThermal(_M):
     exhaust_temp_tau_s: float = Field(gt=0)
     exhaust_cooldown_tau_s: float = Field(gt=0)
     egr_cooler_effectiveness: float = Field(ge=0, le=1)
+    coolant_sensor_tau_s: float = Field(ge=0, lt=120)
 
-    @model_validator(mode="after")
-    def _order(self):
-        if not self.thermostat_open_c < self.thermostat_full_c:
-            raise ValueError("thermostat_open_c must be below thermostat_full_c")
-        if not self.cabin_heater_min_coolant_c < self.cabin_heater_full_coolant_c:
-            raise ValueError("cabin_heater_min_coolant_c must be below cabin_heater_full_coolant_c")
-        return self
+    _order = (("thermostat_open_c < thermostat_full_c", ""),
+              ("cabin_heater_min_coolant_c < cabin_heater_full_coolant_c", ""))
 
 
 class Engine(_M):
@@ -117,14 +127,11 @@ class Engine(_M):
     inertia_kgm2: float = Field(gt=0, lt=5)
     start_energy_kj: float = Field(ge=0, lt=100)
     ool_power_step_kw: float = Field(gt=0.01, le=5)
+    fuel_map_scale: float = Field(gt=0.3, lt=3.0)
     mvm: EngineMVM
     thermal: EngineThermal
 
-    @model_validator(mode="after")
-    def _speeds(self):
-        if not self.idle_speed_rpm <= self.min_speed_rpm < self.max_speed_rpm:
-            raise ValueError("need idle_speed_rpm <= min_speed_rpm < max_speed_rpm")
-        return self
+    _order = (("idle_speed_rpm <= min_speed_rpm < max_speed_rpm", ""),)
 
 
 class ECU(_M):
@@ -153,11 +160,7 @@ class BatteryParams(_M):
     max_discharge_kw: float = Field(gt=0, lt=2000)
     max_charge_kw: float = Field(gt=0, lt=2000)
 
-    @model_validator(mode="after")
-    def _window(self):
-        if not self.soc_min_frac < self.soc_max_frac:
-            raise ValueError("soc_min_frac must be below soc_max_frac")
-        return self
+    _order = (("soc_min_frac < soc_max_frac", ""),)
 
 
 class VehicleSpec(_M):

@@ -81,6 +81,7 @@ class VehicleParams:
         sp = self.spec
         e = sp.engine
         s, t, z = _grid(self.maps["engine_fuel_map"], "fuel_rate_gps")
+        z = z * e.fuel_map_scale  # the unit's map: the data-sheet map times the calibrated scale (1.0 nominal)
         tc = self.maps["engine_torque_curve"]
         self.engine_map = EngineMap(s, t, z, tc["speed_rpm"], tc["max_torque_nm"], tc["closed_throttle_torque_nm"],
                                     idle_speed_rpm=e.idle_speed_rpm, min_speed_rpm=e.min_speed_rpm,
