@@ -63,6 +63,9 @@ def command(
     aecms: str = typer.Option(None, "--aecms", help="lambda0,Kp,Ki for A-ECMS (default: tuned on --train-cycle)."),
     train_cycle: str = typer.Option("nedc", "--train-cycle", help="Cycle A-ECMS is tuned on."),
     dp_soc_step: float = typer.Option(0.001, "--dp-soc-step", help="DP SOC grid step (fraction)."),
+    traces: bool = typer.Option(False, "--traces", help="Include every run's per-step trajectories (time, speed, "
+                                "SOC, coolant, fuel rate, lambda where defined, component powers, engine speed "
+                                "and torque) in the --json output as 'trajectories'; left out by default."),
     as_json: bool = JSON_OPT,
 ):
     """Compare energy-management strategies on a cycle (final SOC, fuel, SOC-corrected fuel, starts, ...)."""
@@ -101,6 +104,8 @@ def command(
                    ambient_c=ambient_c, agents=agents, disturbances=dists, lam_ecms=lam, aecms_params=aecms_params,
                    train_cycle=train_cycle, dp_soc_step_frac=dp_soc_step, noise_seed=noise_seed, log=log)
     _track(res, sys.argv)
+    if not traces:
+        res.pop("trajectories", None)
 
     def human(r):
         typer.echo(f"plant {r['meta']['plant']['ref']}  cycle {r['meta']['cycle']} "

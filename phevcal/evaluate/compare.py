@@ -132,13 +132,54 @@ def _record(strategy, cycle, seed, trace, *, dt_s, distance_km, sc, extra=None):
 
 
 def _trace_from_env(env):
-    keys = ("fuel_rate_gps", "soc_frac", "eng_on", "bat_power_kw", "eng_power_kw", "unmet_power_kw",
-            "limit_violation")
+    """The per-plant-step trace an environment recorded, with the same keys as ``rollout``'s, plus
+    what the agent commanded at each step (``lambda`` for RL-ECMS, ``p_eng_req_kw`` for conventional RL)."""
+    from phevcal.evaluate.rollout import TRACE_KEYS
     out = {}
-    for k in keys:
-        vals = [np.asarray(o.get(k, 0.0)).reshape(-1)[0] for o in env.trace]
-        out[k] = np.asarray(vals)
+    for k in TRACE_KEYS + ("lambda", "p_eng_req_kw"):
+        if not any(k in o for o in env.trace):
+            continue
+        vals = [o.get(k) for o in env.trace]
+        out[k] = np.asarray([np.nan if x is None else float(np.asarray(x, float).reshape(-1)[0]) for x in vals])
     return out
+
+
+# The per-step trajectories evaluate returns (Fig. 18, Fig. 20): channel -> values, one per plant step.
+TRAJECTORY_CHANNELS = ("veh_speed_mps", "soc_frac", "coolant_temp_c", "fuel_rate_gps", "lambda", "eng_power_kw",
+                       "mot_power_kw", "gen_power_kw", "bat_power_kw", "eng_speed_rpm", "eng_torque_nm", "mode",
+                       "eng_on", "p_eng_req_kw")
+# strategies whose decision is an equivalence factor: only these carry ``lambda``
+LAMBDA_STRATEGIES = ("ecms", "a-ecms", "rl-ecms")
+
+
+def _clean(x):
+    x = float(x)
+    return round(x, 6) if np.isfinite(x) else None
+
+
+def trajectory(rec: dict, trace: dict, speed_mps, dt_s: float) -> dict:
+    """One run's trajectory: {strategy, seed, cycle, ..., dt_s, n_steps, channels: {name: [per step]}}.
+
+    ``time_s`` is each plant step's start (k * dt_s), ``veh_speed_mps`` the step's speed (the cycle's
+    trapezoidal mean); every other channel is the plant output of that step (SOC and coolant at its
+    end). ``lambda`` is kept only for the strategies that have an equivalence factor (ECMS, A-ECMS,
+    RL-ECMS); a channel the plant does not report is left out, never filled in.
+    """
+    n = int(np.asarray(speed_mps).size)
+    ch: dict = {"time_s": [round(k * dt_s, 6) for k in range(n)],
+                "veh_speed_mps": [_clean(x) for x in np.asarray(speed_mps, float)]}
+    for key in TRAJECTORY_CHANNELS:
+        if key == "veh_speed_mps" or key not in trace:
+            continue
+        if key == "lambda" and rec["strategy"] not in LAMBDA_STRATEGIES:
+            continue
+        arr = np.asarray(trace[key], dtype=float)
+        arr = arr.reshape(arr.shape[0], -1)[:, 0] if arr.ndim > 1 else arr.reshape(-1)
+        if arr.size != n or not np.isfinite(arr).any():
+            continue
+        ch[key] = [_clean(x) for x in arr]
+    meta = {k: rec.get(k) for k in ("strategy", "cycle", "seed", "tau", "agent", "disturbance_pct")}
+    return {**meta, "dt_s": dt_s, "n_steps": n, "channels": ch}
 
 
 def run_agent(policy, handle, speed, accel, demand, *, soc0_frac, soc_target_frac, coolant0_c, ambient_c, dt_s,
@@ -172,7 +213,11 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
              ambient_c=25.0, dt_s=1.0, agents=None, disturbances=(), lam_ecms=None, aecms_params=None,
              train_cycle="nedc", dp_soc_step_frac=0.001, dp_controls=161, dp_soc_band_frac=None, noise_seed=0,
              log=None):
-    """Run every strategy; return {"results": [...], "summary": [...], "meta": {...}}."""
+    """Run every strategy; return {"results": [...], "summary": [...], "meta": {...}, "trajectories": [...]}.
+
+    ``trajectories`` holds one entry per result record, in the same order (see ``trajectory``): the
+    per-step traces the scores were computed from (the charge-sustaining reference runs of a
+    charge-depleting start are not included)."""
     from phevcal.cycles import load_cycle
     log = log or (lambda m: None)
     veh = handle.veh
@@ -193,6 +238,12 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
             "ambient_c": ambient_c, "eta_ref": sc.eta_ref,
             "soc_correction": "fuel_corr_g = fuel_g + (soc_ref - soc_end) * Q_Ah * U_nom_V * 3600 / (eta_ref * LHV_Jpg)"}
     results = []
+    trajs: list[dict] = []
+
+    def add(rec, trace):
+        results.append(rec)
+        trajs.append(trajectory(rec, trace, v, dt_s))
+        return rec
 
     def plant_run(ctrl):
         return rollout(handle.make(dt_s), ctrl, v, a, soc0_frac=soc0_frac, coolant0_c=coolant0_c,
@@ -211,9 +262,9 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
                            soc_step_frac=dp_soc_step_frac, n_controls=dp_controls, candidates=handle.candidates,
                            soc_dot=handle.soc_dot)
             tr = plant_run(DPController(sol))
-            results.append(_record("dp", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc,
-                                   extra={"dp_quasi_static_fuel_g": sol.fuel_from(soc0_frac),
-                                          "dp_kernel_wall_s": sol.wall_s}))
+            add(_record("dp", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc,
+                        extra={"dp_quasi_static_fuel_g": sol.fuel_from(soc0_frac), "dp_kernel_wall_s": sol.wall_s}),
+                tr)
         elif strat == "ecms":
             if lam_ecms is None:
                 oc = optimal_constant_lambda(veh, v, a, soc0_frac=soc0_frac, soc_target_frac=soc_target_frac,
@@ -226,7 +277,7 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
             log(f"ecms: lambda = {lam:.3f}")
             tr = plant_run(ECMSController(veh, lam, dt_s=dt_s, candidates=handle.candidates, p_bat_grid_kw=grid,
                                           cycle_candidates=cc))
-            results.append(_record("ecms", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc, extra=extra))
+            add(_record("ecms", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc, extra=extra), tr)
         elif strat == "a-ecms":
             if aecms_params is None:
                 log(f"a-ecms: tuning (lambda0, Kp, Ki) on {train_cycle}")
@@ -239,11 +290,11 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
             ctrl = AECMSController(veh, params["lam0"], params["kp"], params["ki"], soc_ref_frac=soc_target_frac,
                                    dt_s=dt_s, candidates=handle.candidates, p_bat_grid_kw=grid, cycle_candidates=cc)
             tr = plant_run(ctrl)
-            results.append(_record("a-ecms", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc,
-                                   extra={"aecms": params, "aecms_source": src}))
+            add(_record("a-ecms", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc,
+                        extra={"aecms": params, "aecms_source": src}), tr)
         elif strat == "rb":
             tr = plant_run(RuleBasedAdapter(veh, dt_s=dt_s, soc_target_frac=soc_target_frac))
-            results.append(_record("rb", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc))
+            add(_record("rb", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc), tr)
         else:  # rl-ecms / rl
             pols = (agents or {}).get(strat) or []
             if not pols:
@@ -258,7 +309,7 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
                 tr0 = run_agent(pol, handle, v, a, demand, **kw)
                 base = _record(strat, cyc.name, seed, tr0, dt_s=dt_s, distance_km=dist_km, sc=sc,
                                extra={"agent": pol.manifest.get("ref"), "tau": pol.manifest["config"]["tau"]})
-                results.append(base)
+                add(base, tr0)
                 for pct in disturbances:
                     trd = run_agent(pol, handle, v, a, demand, disturbance_pct=float(pct), noise_seed=noise_seed, **kw)
                     rec = _record(strat, cyc.name, seed, trd, dt_s=dt_s, distance_km=dist_km, sc=sc,
@@ -268,7 +319,7 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
                                                                                    tr0["eng_power_kw"])
                     rec["fuel_change_pct"] = 100.0 * (rec["fuel_l"] - base["fuel_l"]) / base["fuel_l"] \
                         if base["fuel_l"] > 0 else None
-                    results.append(rec)
+                    add(rec, trd)
     if soc0_frac > soc_target_frac + 0.005:
         # charge-depleting start: SAE J2841-style utility-factor weighting with a charge-sustaining run of
         # the same strategy from the target SOC (fuel corrected to the target) -- see _uf_weight
@@ -291,7 +342,7 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
         r.pop("_cd_index", None)
     M.savings_vs(results, "rb")
     _ratio_to_dp(results)
-    return {"results": results, "summary": summarise(results), "meta": meta}
+    return {"results": results, "summary": summarise(results), "meta": meta, "trajectories": trajs}
 
 
 def _uf_weight(cd_results, cs_results, dist_km, soc_target_frac):

@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 TRACE_KEYS = ("fuel_rate_gps", "soc_frac", "eng_on", "bat_power_kw", "eng_power_kw", "unmet_power_kw",
-              "limit_violation", "mode", "coolant_temp_c", "eng_speed_rpm", "eng_torque_nm", "demand_power_kw")
+              "limit_violation", "mode", "coolant_temp_c", "eng_speed_rpm", "eng_torque_nm", "demand_power_kw",
+              "mot_power_kw", "gen_power_kw")
 
 
 def cycle_steps(cycle, dt_s: float = 1.0):

@@ -449,88 +449,15 @@ class AgentsStage(Stage):
 
 
 class EvaluateStage(Stage):
-    """evaluate, plus the per-step traces of every strategy for the report's Fig. 18 and Fig. 20.
+    """evaluate, with its per-step trajectories (``--traces``) for the report's Fig. 18 and Fig. 20.
 
-    ADAPTER (pipeline room, marked): ``phevcal evaluate --json`` reports the scores but not the
-    trajectories they were computed from. Until it does, the runner listens in on the scoring
-    call ``phevcal.evaluate.compare._record(strategy, cycle, seed, trace, ...)`` while the command
-    runs in-process, and keeps each undisturbed trace (downsampled to ``TRACE_EVERY_S``) in the
-    step's result as ``trajectories`` -- the same numbers the scores came from, nothing re-run.
-    If the evaluate room adds traces to its output, this adapter is to be dropped.
+    ``phevcal evaluate --traces --json`` returns, beside the scores, the trajectory of every run they
+    were computed from (``trajectories``: strategy, seed, cycle, channels per plant step); the runner
+    asks for them unless the pipeline file sets ``traces = false``.
     """
 
-    TRACE_EVERY_S = 2
-
-    def adapter_fingerprint(self):
-        import inspect
-        return sha256_bytes(inspect.getsource(type(self)).encode())
-
-    def run(self, params, upstream, where=""):
-        import contextlib
-
-        captured: list[dict] = []
-        patch = contextlib.nullcontext()
-        try:
-            from phevcal.evaluate import compare as _cmp
-            orig = getattr(_cmp, "_record", None)
-        except ImportError:
-            orig = None
-        if orig is not None:
-            def _record(strategy, cycle, seed, trace, *a, **kw):
-                r = orig(strategy, cycle, seed, trace, *a, **kw)
-                captured.append({"record": r, "trace": trace})
-                return r
-
-            @contextlib.contextmanager
-            def _patched():
-                _cmp._record = _record
-                try:
-                    yield
-                finally:
-                    _cmp._record = orig
-            patch = _patched()
-        with patch:
-            out = super().run(params, upstream, where)
-        trajs = {}
-        speed = None
-        try:
-            from phevcal.cycles import load_cycle
-            from phevcal.evaluate.rollout import cycle_steps
-            cyc = (out.result.get("meta") or {}).get("cycle") or params.get("cycle", "wltc")
-            dt = float((out.result.get("meta") or {}).get("dt_s") or 1.0)
-            speed, _ = cycle_steps(load_cycle(cyc), dt)
-        except Exception:  # noqa: BLE001 -- the traces are an extra; never fail the stage for them
-            dt = 1.0
-        k = max(1, int(round(self.TRACE_EVERY_S / dt)))
-        for c in captured:
-            r, tr = c["record"], c["trace"]
-            if (r.get("disturbance_pct") or 0) > 0:
-                continue
-            label = str(r.get("strategy")) + (f" (seed {r['seed']})" if r.get("seed") is not None else "")
-            if r.get("tau") is not None and len({x["record"]["tau"] for x in captured
-                                                 if x["record"].get("tau") is not None}) > 1:
-                label += f" τ={r['tau']:g}"
-            d = {}
-            for key, v in (tr or {}).items():
-                try:
-                    import numpy as np
-                    arr = np.asarray(v, dtype=float).reshape(-1)
-                except (TypeError, ValueError):
-                    continue
-                d[key] = [round(float(x), 5) for x in arr[::k]]
-            if r.get("strategy") == "rl-ecms" and "action" in d and "lambda" not in d:
-                d["lambda"] = d.pop("action")        # RL-ECMS's action is the equivalence factor
-            if d:
-                n = len(next(iter(d.values())))
-                d["time_s"] = [i * k * dt for i in range(n)]
-                if speed is not None and "veh_speed_mps" not in d:
-                    d["veh_speed_mps"] = [round(float(x), 4) for x in speed[::k][:n]]
-                trajs[label] = d
-        if trajs:
-            out.result["trajectories"] = trajs
-            out.result["trajectories_note"] = (f"per-step traces the scores were computed from, every {k * dt:g} s "
-                                               "(captured by the pipeline runner)")
-        return out
+    def argv(self, params, upstream, where=""):
+        return super().argv({"traces": True, **params}, upstream, where)
 
 
 class ReportStage(Stage):

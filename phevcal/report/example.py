@@ -95,19 +95,29 @@ def make_example_store(root) -> tuple[object, int]:
                                                    lineage=[pl], stepped=curves))
     t = np.arange(0, 600.0)
     v = np.clip(15 * np.sin(t / 60) ** 2 + rng.normal(0, 0.3, t.size), 0, None)
-    recs, trajs = [], {}
+    recs, trajs = [], []
     for i, s in enumerate(("dp", "rl-ecms", "a-ecms", "rb")):
         for seed in ((0, 1, 2) if s == "rl-ecms" else (None,)):
             cf = 4.6 + 0.15 * i + (0 if seed is None else 0.03 * seed)
             recs.append({"strategy": s, "cycle": "wltc", "seed": seed, "final_soc_frac": 0.34 - 0.002 * i,
                          "fuel_l": cf * 0.233, "fuel_l_per_100km": cf, "corrected_fuel_l_per_100km": cf,
                          "engine_starts": 10 + 3 * i, "tau": 3.0 if s == "rl-ecms" else None})
-        on = (v > 8 + i).astype(float)
-        trajs[s] = {"time_s": t.tolist(), "veh_speed_mps": v.tolist(),
-                    "soc_frac": (0.34 + 0.02 * np.sin(t / (90 + 10 * i))).tolist(),
-                    "eng_speed_rpm": (on * (1500 + 100 * v + rng.normal(0, 50, t.size))).tolist(),
-                    "eng_torque_nm": (on * (60 + 5 * v + rng.normal(0, 5, t.size))).tolist(),
-                    "fuel_rate_gps": (on * (0.5 + 0.05 * v)).tolist()}
+            if seed not in (None, 0):
+                continue
+            on = (v > 8 + i).astype(float)
+            p_eng = on * (5 + 1.5 * v)
+            ch = {"time_s": t.tolist(), "veh_speed_mps": v.tolist(),
+                  "soc_frac": (0.34 + 0.02 * np.sin(t / (90 + 10 * i))).tolist(),
+                  "coolant_temp_c": (90 - 20 * np.exp(-t / 200) + 0.5 * i).tolist(),
+                  "eng_speed_rpm": (on * (1500 + 100 * v + rng.normal(0, 50, t.size))).tolist(),
+                  "eng_torque_nm": (on * (60 + 5 * v + rng.normal(0, 5, t.size))).tolist(),
+                  "fuel_rate_gps": (on * (0.5 + 0.05 * v)).tolist(), "eng_power_kw": p_eng.tolist(),
+                  "bat_power_kw": (1.2 * v - p_eng).tolist(), "mot_power_kw": (1.3 * v).tolist(),
+                  "gen_power_kw": (-0.4 * p_eng).tolist()}
+            if s in ("rl-ecms", "a-ecms"):
+                ch["lambda"] = (1.1 + 0.1 * np.sin(t / 120 + i)).tolist()
+            trajs.append({"strategy": s, "cycle": "wltc", "seed": seed, "tau": 3.0 if s == "rl-ecms" else None,
+                          "disturbance_pct": None, "dt_s": 1.0, "n_steps": t.size, "channels": ch})
     steps["evaluate"] = ("evaluate", _step(st, root, "evaluate", "evaluate", {"results": recs, "trajectories": trajs},
                                            prid, lineage=[pl]))
     sweep = [{"strategy": "rl-ecms", "cycle": "wltc", "seed": 0, "tau": tau, "final_soc_frac": 0.27 + 0.025 * k,

@@ -96,29 +96,46 @@ def learning_curves(curves: dict[str, list[list[tuple[int, float]]]], *, ylabel:
     return to_png(fig)
 
 
-def trajectories(traces: dict[str, dict[str, list]], channels: list[tuple[str, str]], *, title: str,
-                 provenance: str) -> bytes:
-    """Fig. 18: stacked panels (one per channel), one line per strategy."""
+def colours(labels) -> dict[str, str]:
+    """One colour per label, the same in every panel and figure of a report."""
+    cmap = plt().get_cmap("tab10" if len(labels) <= 10 else "tab20")
+    return {lab: cmap(i % cmap.N) for i, lab in enumerate(labels)}
+
+
+def trajectory_fig(panels: list[tuple[str, dict[str, tuple[list, list]]]], *, title: str, provenance: str):
+    """Fig. 18 as a matplotlib figure: ``panels`` = [(y label, {line label: (time_s, values)})], one panel
+    each, sharing the time axis; a line label has the same colour in every panel."""
     p = plt()
-    chans = [(c, lab) for c, lab in channels if any(c in t for t in traces.values())]
-    fig, axes = p.subplots(len(chans), 1, figsize=(7.5, 1.7 * len(chans) + 0.8), sharex=True, squeeze=False)
-    for ax, (c, lab) in zip(axes[:, 0], chans):
-        for name, tr in traces.items():
-            if c in tr:
-                y = np.asarray(tr[c], float)
-                t = np.asarray(tr.get("time_s", np.arange(len(y))), float)[: len(y)]
-                ax.plot(t, y, lw=0.9, label=name)
-        ax.set_ylabel(lab, fontsize=7)
+    labels = list(dict.fromkeys(lab for _, lines_ in panels for lab in lines_))
+    col = colours(labels)
+    fig, axes = p.subplots(max(len(panels), 1), 1, figsize=(7.5, 1.7 * max(len(panels), 1) + 1.0), sharex=True,
+                           squeeze=False)
+    for ax, (ylab, lines_) in zip(axes[:, 0], panels):
+        for lab, (t, y) in lines_.items():
+            ax.plot(np.asarray(t, float), np.asarray(y, float), lw=0.9, label=lab, color=col[lab])
+        ax.set_ylabel(ylab, fontsize=7)
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=6, ncol=min(len(traces), 5))
-    axes[0, 0].set_title(title, fontsize=10)
+    from matplotlib.lines import Line2D
+    handles = [Line2D([], [], color=col[lab], lw=1.5, label=lab) for lab in labels]
+    height = fig.get_size_inches()[1]
+    top_in = 0.3 + 0.13 * ((len(labels) + 3) // 4)       # title + legend rows, in inches
+    fig.suptitle(title, fontsize=10, y=1 - 0.08 / height)
+    if handles:
+        fig.legend(handles=handles, fontsize=6, ncol=min(len(labels), 4), loc="upper center",
+                   bbox_to_anchor=(0.5, 1 - 0.3 / height), frameon=False)
     axes[-1, 0].set_xlabel("time [s]")
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.tight_layout(rect=(0, 0.03, 1, 1 - top_in / height))
     _footer(fig, provenance)
-    return to_png(fig)
+    return fig
 
 
-def operating_points(engine_map, points: dict[str, tuple[list, list]], *, title: str, provenance: str) -> bytes:
+def trajectories(panels, *, title: str, provenance: str) -> bytes:
+    """Fig. 18 as PNG (see ``trajectory_fig``)."""
+    return to_png(trajectory_fig(panels, title=title, provenance=provenance))
+
+
+def operating_points(engine_map, points: dict[str, tuple[list, list]], *, title: str, provenance: str,
+                     palette: dict | None = None) -> bytes:
     """Fig. 20: engine operating points over the fuel map (BSFC contours), with the max-torque line."""
     p = plt()
     fig, ax = p.subplots(figsize=(6.8, 4.2))
@@ -134,8 +151,9 @@ def operating_points(engine_map, points: dict[str, tuple[list, list]], *, title:
                     linewidths=0.7)
     ax.clabel(cs, fontsize=6, fmt="%d g/kWh")
     ax.plot(spd, tq_max, "k-", lw=1.2, label="max torque")
+    col = palette or colours(list(points))
     for name, (s, t) in points.items():
-        ax.scatter(s, t, s=6, alpha=0.5, label=name)
+        ax.scatter(s, t, s=6, alpha=0.5, label=name, color=col[name])
     ax.set_xlabel("engine speed [rpm]")
     ax.set_ylabel("engine torque [N·m]")
     ax.set_title(title, fontsize=10)

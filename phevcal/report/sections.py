@@ -415,6 +415,14 @@ def _eval_records(data: ReportData, kind: str | None = None) -> list[tuple[StepD
     return out
 
 
+def _unique_steps(recs) -> list[StepData]:
+    out = []
+    for st, _ in recs:
+        if not any(st is x for x in out):
+            out.append(st)
+    return out
+
+
 def _mean_sd(vals):
     v = [float(x) for x in vals if x is not None]
     if not v:
@@ -509,23 +517,57 @@ def comparison_section(data: ReportData) -> Section:
                             f"than 0.05 from the target {fmt(target)} [-]. Their SOC-corrected fuel economy "
                             "extrapolates the correction far from the target and is not comparable with the "
                             "charge-sustaining strategies.</p>")
-    traces = {}
-    for st, _ in recs:
-        traces.update(_traces(st.result))
+    trajs = []
+    for st in _unique_steps(recs):
+        trajs += [t for t in trajectory_records(st.result) if not (t.get("disturbance_pct") or 0) > 0]
     prov = provenance(st0, data)
     sec.source = sec.source or prov
-    if traces:
+    panels = fig18_panels(trajs)
+    if panels:
         sec.figures.append(Figure("fig18_trajectories", F.trajectories(
-            traces, [("veh_speed_mps", "speed [m/s]"), ("soc_frac", "SOC [-]"), ("coolant_temp_c", "coolant [°C]"),
-                     ("fuel_rate_gps", "fuel rate [g/s]"), ("lambda", "equivalence factor λ [-]"),
-                     ("eng_power_kw", "engine power [kW]"), ("mot_power_kw", "motor power [kW]"),
-                     ("gen_power_kw", "generator power [kW]"), ("bat_power_kw", "battery power [kW]")],
-            title="Fig. 18: trajectories on the evaluation cycle", provenance=prov),
-            "Fig. 18: speed, SOC, coolant, fuel rate, equivalence factor and component powers of every strategy."))
+            panels, title="Fig. 18: trajectories on the evaluation cycle", provenance=prov),
+            "Fig. 18: speed, SOC, coolant, fuel rate, equivalence factor λ (only the strategies that have one: "
+            "ECMS, A-ECMS, RL-ECMS) and component powers of every strategy, per plant step over the whole cycle."))
+        lam = [lab for ylab, lines_ in panels if ylab.startswith("equivalence") for lab in lines_]
+        sec.html.append(f"<p class='note'>Equivalence factor drawn for: {esc(', '.join(lam) or 'no strategy')}"
+                        " (DP, rule-based and conventional RL have none).</p>")
     else:
-        sec.html.append("<p class='note'>Fig. 18 (trajectories): the evaluate run recorded no traces.</p>")
+        sec.html.append("<p class='note'>Fig. 18 (trajectories): the evaluate run recorded no traces "
+                        "(run evaluate with --traces).</p>")
     sec.filled = True
     return sec
+
+
+FIG18_CHANNELS = [("veh_speed_mps", "speed [m/s]"), ("soc_frac", "SOC [-]"), ("coolant_temp_c", "coolant [°C]"),
+                  ("fuel_rate_gps", "fuel rate [g/s]"), ("lambda", "equivalence factor λ [-]"),
+                  ("eng_power_kw", "engine power [kW]"), ("mot_power_kw", "motor power [kW]"),
+                  ("gen_power_kw", "generator power [kW]"), ("bat_power_kw", "battery power [kW]")]
+LAMBDA_STRATEGIES = ("ecms", "a-ecms", "rl-ecms")      # strategies whose decision is an equivalence factor
+
+
+def fig18_panels(trajs: list[dict]) -> list[tuple[str, dict[str, tuple[list, list]]]]:
+    """The Fig. 18 panels: [(y label, {run label: (time_s, values)})]. The speed is drawn once (the
+    cycle is the same for every run); λ only for ECMS, A-ECMS and RL-ECMS; a series is drawn only
+    when it has a value for every time step (never against a shortened time axis)."""
+    panels = []
+    for key, ylab in FIG18_CHANNELS:
+        lines_ = {}
+        for t in trajs:
+            ch = t["channels"]
+            if key not in ch or "time_s" not in ch:
+                continue
+            if key == "lambda" and t.get("strategy") not in LAMBDA_STRATEGIES:
+                continue
+            y, x = ch[key], ch["time_s"]
+            if len(y) != len(x) or all(v is None for v in y):
+                continue
+            if key == "veh_speed_mps":            # the same cycle for every run: drawn once
+                lines_["cycle (all runs)"] = (x, [np.nan if v is None else v for v in y])
+                break
+            lines_[t["label"]] = (x, [np.nan if v is None else v for v in y])
+        if lines_:
+            panels.append((ylab, lines_))
+    return panels
 
 
 # ------------------------------------------------------------------------------ 8. Fig. 20
@@ -533,12 +575,14 @@ def operating_points_section(data: ReportData) -> Section:
     sec = Section("operating_points", "Engine operating points over the fuel map (Fig. 20)")
     traces = {}
     st0 = None
-    for st in data.by_stage("evaluate"):
-        if st.ok:
-            t = {k: v for k, v in _traces(st.result).items() if "eng_speed_rpm" in v and "eng_torque_nm" in v}
-            if t and st0 is None:
-                st0 = st
-            traces.update(t)
+    comp_steps = _unique_steps(_eval_records(data, "comparison"))
+    for st in comp_steps:
+        t = {x["label"]: x["channels"] for x in trajectory_records(st.result)
+             if not (x.get("disturbance_pct") or 0) > 0
+             and "eng_speed_rpm" in x["channels"] and "eng_torque_nm" in x["channels"]}
+        if t and st0 is None:
+            st0 = st
+        traces.update(t)
     if not traces:
         return not_yet(sec, "evaluate", data, "Fig. 20 needs evaluation traces with engine speed and torque.")
     try:
@@ -549,14 +593,14 @@ def operating_points_section(data: ReportData) -> Section:
         return sec
     pts = {}
     for name, tr in traces.items():
-        s = np.asarray(tr["eng_speed_rpm"], float)
-        q = np.asarray(tr["eng_torque_nm"], float)
+        s = np.asarray([np.nan if x is None else x for x in tr["eng_speed_rpm"]], float)
+        q = np.asarray([np.nan if x is None else x for x in tr["eng_torque_nm"]], float)
         on = (s > 100) & (q > 0)
         pts[name] = (s[on], q[on])
     sec.source = provenance(st0, data) + "; map: vehicle paper_phev"
     sec.figures.append(Figure("fig20_operating_points", F.operating_points(
         veh.engine_map, pts, title="Fig. 20: engine operating points over the BSFC map",
-        provenance=sec.source),
+        provenance=sec.source, palette=F.colours(list(pts))),
         "Fig. 20: where each strategy runs the engine, over brake-specific fuel consumption contours [g/kWh]."))
     sec.filled = True
     return sec
@@ -625,42 +669,67 @@ def sil_section(data: ReportData) -> Section:
 
 
 # ------------------------------------------------------------------------------ traces
-def _traces(result: dict | None) -> dict[str, dict[str, list]]:
-    """{label: {channel: values}} from a result: inline dicts or files (json/csv/parquet)."""
+def trajectory_records(result: dict | None) -> list[dict]:
+    """The per-step trajectories of an evaluate result: [{label, strategy, seed, tau, disturbance_pct,
+    channels: {name: [values]}}].
+
+    ``phevcal evaluate --traces`` writes a list of {strategy, seed, ..., channels}; results recorded
+    by earlier versions hold a {label: channels} dict (the strategy is the label's first word) or
+    file paths. Labels get the seed, and τ when the runs hold more than one τ.
+    """
     if not result:
-        return {}
-    out = {}
-    for key in ("trajectories", "traces"):
-        v = result.get(key)
-        if isinstance(v, dict):
-            for name, tr in v.items():
-                t = _load_trace(tr)
-                if t:
-                    out[str(name)] = t
-        elif isinstance(v, list):
-            for i, tr in enumerate(v):
-                if isinstance(tr, dict):
-                    name = tr.get("strategy") or tr.get("name") or str(i)
-                    if tr.get("seed") is not None:
-                        name = f"{name} (seed {tr['seed']})"
-                    t = _load_trace(tr.get("trace") or tr.get("path") or tr)
-                    if t:
-                        out[str(name)] = t
-        elif isinstance(v, str):
-            t = _load_trace(v)
-            if t and "strategy" in t:
-                for s in sorted(set(t["strategy"])):
-                    idx = [i for i, x in enumerate(t["strategy"]) if x == s]
-                    out[str(s)] = {k: [vals[i] for i in idx] for k, vals in t.items() if k != "strategy"}
+        return []
+    out = []
+    v = result.get("trajectories")
+    if v is None:
+        v = result.get("traces")
+    if isinstance(v, list):
+        for i, tr in enumerate(v):
+            if not isinstance(tr, dict):
+                continue
+            ch = tr.get("channels")
+            ch = _load_trace(ch if ch is not None else (tr.get("trace") or tr.get("path") or tr))
+            if ch:
+                out.append({"strategy": tr.get("strategy") or tr.get("name") or str(i), "seed": tr.get("seed"),
+                            "tau": tr.get("tau"), "disturbance_pct": tr.get("disturbance_pct"), "channels": ch})
+    elif isinstance(v, dict):
+        for name, tr in v.items():
+            ch = _load_trace(tr)
+            if ch:
+                strat = str(name).split(" ")[0]
+                seed = None
+                if "(seed " in str(name):
+                    seed = str(name).split("(seed ", 1)[1].split(")")[0]
+                out.append({"strategy": strat, "seed": seed, "tau": None, "disturbance_pct": None,
+                            "channels": ch, "label": str(name)})
+    elif isinstance(v, str):
+        t = _load_trace(v)
+        if t and "strategy" in t:
+            for s in sorted(set(t["strategy"])):
+                idx = [i for i, x in enumerate(t["strategy"]) if x == s]
+                out.append({"strategy": str(s), "seed": None, "tau": None, "disturbance_pct": None,
+                            "channels": {k: [vals[i] for i in idx] for k, vals in t.items() if k != "strategy"}})
     for r in _records(result, "results"):
         p = r.get("trace_path") or r.get("trajectory_path")
-        if p:
-            t = _load_trace(p)
-            if t:
-                lab = str(r.get("strategy")) + (f" (seed {r['seed']})" if r.get("seed") is not None else "")
-                out.setdefault(lab, t)
+        t = _load_trace(p) if p else None
+        if t:
+            out.append({"strategy": r.get("strategy"), "seed": r.get("seed"), "tau": r.get("tau"),
+                        "disturbance_pct": r.get("disturbance_pct"), "channels": t})
     for it in result.get("fan_out") or []:
-        out.update(_traces(it.get("result")))
+        out += trajectory_records(it.get("result"))
+    several_tau = len({t["tau"] for t in out if t.get("tau") is not None}) > 1
+    for t in out:
+        if "label" not in t:
+            lab = str(t["strategy"]) + (f" (seed {t['seed']})" if t.get("seed") is not None else "")
+            if several_tau and t.get("tau") is not None:
+                lab += f" τ={float(t['tau']):g}"
+            if (t.get("disturbance_pct") or 0) > 0:
+                lab += f" {float(t['disturbance_pct']):g} % noise"
+            t["label"] = lab
+        ch = t["channels"]
+        if "time_s" not in ch and ch:
+            n = len(next(iter(ch.values())))
+            ch["time_s"] = list(range(n))
     return out
 
 
