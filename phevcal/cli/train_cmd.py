@@ -49,6 +49,10 @@ def command(
                                                          "NAME (latest version), NAME@vN or path."),
     strategy: str = typer.Option("rl-ecms", "--strategy", help="rl-ecms (action: lambda) or rl (action: engine power)."),
     cycle: str = typer.Option("nedc", "--cycle", help="Training cycle (name or CSV path)."),
+    algo: str = typer.Option("td3", "--algo", help="RL algorithm: td3 (the paper's), ddpg, dqn (discretised action) "
+                                                   "or ppo -- the Fig. 16 comparison."),
+    dqn_bins: int = typer.Option(61, "--dqn-bins", min=2, max=1001, help="dqn: number of discrete action values "
+                                                                       "over the action range."),
     episodes: int = typer.Option(500, "--episodes", min=1, help="Training episodes (one cycle each)."),
     tau: str = typer.Option("3.0", "--tau", help="Reward coefficient tau, a list, or START:STOP:STEP (one agent each)."),
     seed: int = typer.Option(0, "--seed", help="Random seed."),
@@ -64,16 +68,24 @@ def command(
     checkpoint_every: int = typer.Option(10, "--checkpoint-every", min=1, help="Episodes between checkpoints."),
     n_envs: int = typer.Option(1, "--n-envs", min=1, help="Episodes run in lockstep on one batched plant (1: the "
                                                           "paper's one-env loop)."),
+    val_cycles: str = typer.Option("", "--val-cycles", help="Validation cycles for model choice, e.g. udds,hwfet "
+                                                            "(neither training nor test cycle): keep the checkpoint "
+                                                            "that sustains charge there with the least corrected fuel. "
+                                                            "Empty: best return on the training cycle."),
+    cs_tol: float = typer.Option(0.02, "--cs-tol", min=0.0, max=0.5, help="Charge-sustaining tolerance on the "
+                                                                          "validation cycles (SOC fraction)."),
     name: str = typer.Option(None, "--name", help="Agent name (default <strategy>-<cycle>-tau<tau>-s<seed>)."),
     as_json: bool = JSON_OPT,
 ):
-    """Train an RL-ECMS or conventional RL agent on a plant (TD3, Table 3 settings)."""
+    """Train an RL-ECMS or conventional RL agent on a plant (TD3 with Table 3 settings; or DDPG, DQN, PPO)."""
     from phevcal import refs
-    from phevcal.env.agents import STRATEGIES, TrainConfig, save_agent, train
+    from phevcal.env.agents import ALGOS, STRATEGIES, TrainConfig, save_agent, train
     from phevcal.evaluate.plants import load_plant
 
     if strategy not in STRATEGIES:
         raise PhevcalError(f"unknown strategy '{strategy}'", channel="--strategy", fix=f"use one of {list(STRATEGIES)}")
+    if algo not in ALGOS:
+        raise PhevcalError(f"unknown algorithm '{algo}'", channel="--algo", fix=f"use one of {list(ALGOS)}")
     if not 0.1 <= soc_target <= 0.95:
         raise PhevcalError(f"target SOC {soc_target} outside [0.1, 0.95]", channel="--soc-target",
                            fix="give a fraction, e.g. 0.34")
@@ -81,17 +93,22 @@ def command(
         raise PhevcalError(f"decision interval {decision_s} must be > 0", channel="--decision-s", fix="e.g. 1.0")
     from phevcal.cycles import load_cycle
     cyc = load_cycle(cycle)               # unknown cycle: clear error before anything is written
+    val_list = [c.strip() for c in val_cycles.split(",") if c.strip()]
+    for c in val_list:
+        if load_cycle(c).name in (cyc.name,):
+            raise PhevcalError(f"validation cycle '{c}' is the training cycle", channel="--val-cycles",
+                               fix="validate on another cycle, e.g. --val-cycles udds,hwfet")
     taus = parse_taus(tau)
     seed_list = parse_seeds(seed, seeds)
     handle = load_plant(plant)
     trained = []
     for t in taus:
         for s in seed_list:
-            cfg = TrainConfig(strategy=strategy, cycle=cycle, episodes=episodes, tau=t, seed=s, decision_s=decision_s,
+            cfg = TrainConfig(strategy=strategy, algo=algo, dqn_bins=dqn_bins, cycle=cycle, episodes=episodes, tau=t, seed=s, decision_s=decision_s,
                               soc_target_frac=soc_target, soc0_spread_frac=soc0_spread, gradient_steps=gradient_steps,
                               train_freq=train_freq, n_steps=n_steps, buffer_size=buffer_size, checkpoint_every=checkpoint_every,
-                              n_envs=n_envs)
-            nm = name or f"{strategy}-{cyc.name}-tau{t:g}-s{s}"
+                              n_envs=n_envs, val_cycles=val_list, cs_tol_frac=cs_tol)
+            nm = name or f"{strategy}{'' if algo == 'td3' else '-' + algo}-{cyc.name}-tau{t:g}-s{s}"
             if name and (len(taus) > 1 or len(seed_list) > 1):
                 nm = f"{name}-tau{t:g}-s{s}"
             trained.append(_train_one(cfg, handle, nm, refs, train, save_agent))
@@ -128,7 +145,15 @@ def _train_one(cfg, handle, name, refs, train, save_agent):
                 if store is not None:
                     store.log_metrics(run, {"return": rec["return"], "fuel_l": rec["fuel_l"],
                                             "final_soc_frac": rec["final_soc_frac"]}, step=rec["episode"])
-            res = train(cfg, handle, work_dir=work, on_episode=on_episode)
+            def on_eval(rec):
+                if store is not None:
+                    m = {"eval_return": rec["return"], "eval_fuel_l": rec["fuel_l"],
+                         "eval_final_soc_frac": rec["final_soc_frac"]}
+                    for k in ("val_corrected_l_per_100km", "val_max_soc_dev_frac"):
+                        if k in rec:
+                            m[k] = rec[k]
+                    store.log_metrics(run, m, step=rec["after_episode"])
+            res = train(cfg, handle, work_dir=work, on_episode=on_episode, on_eval=on_eval)
             prog.update(task, completed=len(res["curve"]))
         target = refs.next_version_dir("agents", name)
         man = save_agent(res, cfg, handle, target, extra={"name": name, "version": target.name})

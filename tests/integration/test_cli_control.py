@@ -102,3 +102,37 @@ def test_train_bad_tau_writes_nothing(short_csv, home):
     assert not (home / "agents" / "badtau").exists()
     res = runner.invoke(app, ["train-agent", "--strategy", "dqn", "--episodes", "1"])
     assert res.exit_code == 2 and "strategy" in res.stderr
+
+
+def test_train_algo_recorded_and_validation_choice(short_csv, home, tmp_path):
+    from phevcal.cycles import load_cycle
+    c = load_cycle("nedc")
+    val = tmp_path / "nedc_first_200s.csv"
+    val.write_text("time_s,speed_mps\n" + "\n".join(f"{t:g},{v:.4f}" for t, v in zip(c.time_s[:201], c.speed_mps[:201])))
+    res = runner.invoke(app, ["train-agent", "--plant", "physics", "--strategy", "rl-ecms", "--cycle", short_csv,
+                              "--algo", "dqn", "--episodes", "2", "--decision-s", "10", "--buffer-size", "5000",
+                              "--checkpoint-every", "1", "--val-cycles", str(val), "--name", "dqnval", "--json"])
+    out = _json(res)
+    (a,) = out["agents"]
+    assert a["config"]["algo"] == "dqn" and a["name"] == "dqnval"
+    assert len(a["evaluations"]) == 2 and all("val_corrected_l_per_100km" in e for e in a["evaluations"])
+    from phevcal.tracking import Store
+    st = Store()
+    run = [r for r in st.list_runs("train-agent") if r["params"]["name"] == "dqnval"][0]
+    assert run["params"]["algo"] == "dqn"
+    keys = {m["key"] for m in st.get_run(run["id"])["metrics"]}
+    assert {"return", "fuel_l", "final_soc_frac", "val_corrected_l_per_100km"} <= keys
+    st.close()
+    # the DQN agent evaluates through the same command (its discrete action mapped back to lambda)
+    res = runner.invoke(app, ["evaluate", "--plant", "physics", "--cycle", short_csv, "--strategies", "rl-ecms",
+                              "--agent", "dqnval", "--json"])
+    (r,) = _json(res)["results"]
+    assert r["strategy"] == "rl-ecms" and r["fuel_l"] >= 0
+
+
+def test_train_bad_algo_and_val_cycle_equal_to_training(short_csv, home):
+    res = runner.invoke(app, ["train-agent", "--cycle", short_csv, "--algo", "sac", "--episodes", "1", "--name", "x1"])
+    assert res.exit_code == 2 and "algorithm" in res.stderr and not (home / "agents" / "x1").exists()
+    res = runner.invoke(app, ["train-agent", "--cycle", "nedc", "--val-cycles", "nedc", "--episodes", "1",
+                              "--name", "x2"])
+    assert res.exit_code == 2 and "validation cycle" in res.stderr and not (home / "agents" / "x2").exists()
