@@ -26,6 +26,13 @@ def command(
     min_gain: float = typer.Option(0.03, "--min-gain", help="Stop when no candidate removes more than this share "
                                                             "of the remaining held-out residual."),
     seed: int = typer.Option(0, "--seed", help="Seed of the XGBoost driver model."),
+    refit: str = typer.Option("same", "--refit", help="same: re-fit the plant's residual models on the diagnosed "
+                                                      "physics (same family, features, hyperparameters, seed, split) "
+                                                      "and report the hybrid before/after; none: carry them over."),
+    split: Optional[str] = typer.Option(None, "--split", help="Split of the residual refit, as fit-residual's "
+                                                              "--split (default: the one recorded by the fit run "
+                                                              "that wrote the plant's models, else fit-residual's "
+                                                              "default)."),
     db: Optional[Path] = typer.Option(None, "--db", help="Tracking store (default $PHEVCAL_DB or artifacts/phevcal.db)."),
     as_json: bool = JSON_OPT,
 ):
@@ -40,13 +47,15 @@ def command(
     for t in target:
         if t not in TARGETS:
             raise typer.BadParameter(f"unknown target '{t}' (use fuel, coolant or electrical)", param_hint="--target")
+    if refit not in ("same", "none"):
+        raise typer.BadParameter("use same or none", param_hint="--refit")
     if not 0 < min_gain < 1:
         raise typer.BadParameter("must be between 0 and 1, e.g. 0.03", param_hint="--min-gain")
     cfg = DiagnoseConfig()
     cfg = replace(cfg, max_effects=max_effects, targets=tuple(target) or cfg.targets,
                   search=replace(cfg.search, min_gain=min_gain, seed=seed))
     params = {"plant": plant, "dataset": dataset, "targets": list(cfg.targets), "heldout": list(heldout),
-              "max_effects": max_effects, "min_gain": min_gain, "seed": seed}
+              "max_effects": max_effects, "min_gain": min_gain, "seed": seed, "refit": refit, "split": split}
     st = Store(db)
     try:
         with st.run("diagnose", params, argv=["phevcal", *sys.argv[1:]]) as run_id:
@@ -55,6 +64,11 @@ def command(
             st.add_lineage(run_id, info["manifest"].get("content_hash"), info["path"], "plant")
             st.add_lineage(run_id, out["dataset"]["hash"], out["dataset"]["path"], "dataset")
             res = out["result"]
+            split_used, split_src = split, "--split"
+            if split is None:
+                split_used, split_src = _recorded_split(st, info)
+            hyb = stage.refit_hybrid(out, mode=refit, split=split_used, split_source=split_src, progress=log)
+            all_errors = res["errors"] + hyb["errors"]
             written = None
             if res["effects"]:
                 written = stage.write_plant(out, run_id=run_id)
@@ -71,10 +85,16 @@ def command(
                 figs = [str(fig_dir / Path(f).name) for f in residual_figures(res["tds_before"], res["tds_after"], tmp)]
             for f in figs:
                 st.log_artifact(run_id, "figure", f)
-            for e in res["errors"]:
+            for e in all_errors:
                 st.log_metric(run_id, f"{e['target']}/{e['test']}/{e['stage']}/{e['model']}/mae", e["mae"])
                 st.log_metric(run_id, f"{e['target']}/{e['test']}/{e['stage']}/{e['model']}/mse", e["mse"])
+                st.log_metric(run_id, f"{e['target']}/{e['test']}/{e['stage']}/{e['model']}/mre", e["mre"])
             st.log_metric(run_id, "effects_added", len(res["effects"]))
+            for tgt, rows in hyb["residual_left"].items():
+                for sp, row in rows.items():
+                    for k, v in row.items():
+                        if isinstance(v, (int, float)):
+                            st.log_metric(run_id, f"hybrid/{tgt}/{sp}/{k}", v)
     finally:
         st.close()
     result = {
@@ -87,13 +107,10 @@ def command(
         "fit_tests": out["evaluator"]["fit_tests"], "heldout_tests": out["evaluator"]["heldout_tests"],
         "residual": res["summaries"], "residual_after": res["residual_after"],
         "effects": [stage.effect_record(e) for e in res["effects"]],
-        "errors": [{k: v for k, v in e.items() if k != "n"} for e in res["errors"]],
+        "errors": [{k: v for k, v in e.items() if k != "n"} for e in all_errors],
         "history": [{k: v for k, v in h.items() if k != "errors"} for h in res["history"]],
         "figures": figs,
-        "hybrid": ("not refit: the parent's residual models are carried over unchanged and were fitted on the "
-                   "parent's physics; refit them on the new physics with 'phevcal fit-residual --dataset "
-                   f"{out['dataset']['ref']} --base-plant "
-                   f"{(written['name'] + '@' + written['version']) if written else 'PLANT'}'"),
+        "hybrid": stage.hybrid_record(hyb),
     }
 
     def human(o):
@@ -111,18 +128,47 @@ def command(
             typer.echo("no effect traced (no candidate explains enough of the held-out residual)")
         for e in o["effects"]:
             typer.echo(f"effect {e['name']} [{e['target']}]: {e['statement']}")
-        typer.echo(f"{'target':10s} {'test':28s} {'split':8s} {'stage':6s} {'mae':>10s} {'mse':>10s} {'mre':>8s} unit")
+        typer.echo(f"{'target':10s} {'test':28s} {'split':10s} {'model':8s} {'stage':6s} {'mae':>10s} {'mse':>10s} "
+                   f"{'mre':>8s} unit")
         for e in o["errors"]:
-            typer.echo(f"{e['target']:10s} {e['test'][:28]:28s} {e['split']:8s} {e['stage']:6s} {_fmt(e['mae']):>10s} "
+            typer.echo(f"{e['target']:10s} {e['test'][:28]:28s} {e['split']:10s} {e['model']:8s} {e['stage']:6s} "
+                       f"{_fmt(e['mae']):>10s} "
                        f"{_fmt(e['mse']):>10s} {_fmt(e['mre'], 3):>8s} {e['unit']}")
         for t, s in o["residual_after"].items():
             typer.echo(f"  left for a learned correction, {t}: {_fmt(s.get('energy_left_share'), 3)} of the residual "
                        f"energy, structured share {_fmt(s.get('structured_share'), 3)}")
         typer.echo(f"figures: {', '.join(o['figures'])}")
-        typer.echo(f"hybrid: {o['hybrid']}")
+        h = o["hybrid"]
+        typer.echo(f"hybrid: {h['status']}" + (f" (split {h['split'] or 'default'} from {h['split_source']})"
+                                               if h["status"] == "refit" else ""))
+        for tgt, rows in (h.get("residual_left") or {}).items():
+            for sp, r in rows.items():
+                typer.echo(f"  {tgt} [{sp}]: residual left for the learned model {_fmt(r['residual_energy_left_share'], 3)} "
+                           f"of the energy before (rms {_fmt(r['physics_residual_rms_before'])} -> "
+                           f"{_fmt(r['physics_residual_rms_after'])} {r['unit']}); hybrid rms "
+                           f"{_fmt(r['hybrid_rms_before'])} -> {_fmt(r['hybrid_rms_after'])} {r['unit']}")
         if o["plant"]:
             typer.echo(f"plant written: {o['plant']['name']}@{o['plant']['version']} ({o['plant']['path']})")
         else:
             typer.echo("no new plant version (nothing traced)")
 
     emit(result, as_json, human)
+
+
+def _recorded_split(st, info) -> tuple:
+    """The split the parent's residual models were fitted with: the fit run's --split, when that
+    run is in this store and read the same dataset; else fit-residual's default."""
+    from phevcal.errors import PhevcalError
+
+    lin = info.get("lineage") or {}
+    rid = lin.get("fit_run")
+    if rid is None or not info.get("residual_specs"):
+        return None, "fit-residual's default (no fit run recorded)"
+    try:
+        run = st.get_run(rid)
+    except PhevcalError:
+        return None, f"fit-residual's default (fit run {rid} is not in this store)"
+    p = run.get("params") or {}
+    if run.get("stage") != "fit-residual" or p.get("dataset_hash") != lin.get("dataset_hash"):
+        return None, f"fit-residual's default (run {rid} of this store is not the fit that wrote the plant)"
+    return p.get("split"), f"fit run {rid}"

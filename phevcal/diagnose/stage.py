@@ -2,16 +2,17 @@
 
 ``run(plant_ref, dataset_ref, ...)`` reads the plant artifact (hashes checked by the plant room's
 ``read_plant``), evaluates its physics on the dataset's logs (phevcal.diagnose.physics_eval),
-runs the loop (phevcal.diagnose.core) and returns plain data. ``write_plant(...)`` saves the new
-version through the plant room's ``save_plant``: the parent's vehicle, calibration and residual
-models, plus the declared effects it had and the ones traced here, with lineage to the parent
-plant, the dataset and the diagnosis run. The stage records nothing in the tracking store: the
-CLI does.
+runs the loop (phevcal.diagnose.core) and returns plain data. ``refit_hybrid(out, ...)`` re-fits the
+parent's residual models on the diagnosed physics and compares the full hybrid plant before and
+after (phevcal.diagnose.hybrid). ``write_plant(...)`` saves the new version through the plant
+room's ``save_plant``: the parent's vehicle and calibration, the declared effects it had and the
+ones traced here, and the re-fitted residual models (or, with ``--refit none``, the parent's,
+marked as carried over), with lineage to the parent plant, the dataset and the diagnosis run.
+The stage records nothing in the tracking store: the CLI does.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
 
 from phevcal.diagnose.core import DiagnoseConfig, diagnose
 from phevcal.diagnose.physics_eval import build_evaluator
@@ -31,35 +32,113 @@ def run(plant_ref: str, dataset_ref: str, *, cfg: DiagnoseConfig = DiagnoseConfi
         progress=None) -> dict:
     from phevcal.ingest.dataset import load_dataset
     from phevcal.plant.artifact import read_plant
-    from phevcal.vehicles import VehicleParams
+    from phevcal.plant.artifact import plant_vehicle
 
     info = read_plant(plant_ref)
     ds = load_dataset(dataset_ref)
-    veh = VehicleParams.from_dict(info["vehicle"])
+    veh = plant_vehicle(info)
     dt_s = float(info["plant"].get("dt_s", 1.0))
     effects0 = effects_from_list(info["effects"])
     evaluate, ev_info = build_evaluator(veh, ds, dt_s=dt_s, targets=cfg.targets, heldout=heldout, progress=progress)
     res = diagnose(evaluate, effects0, cfg, progress=progress)
     return {"plant_info": info, "dataset": {"ref": ds.ref, "hash": ds.hash, "path": str(ds.path)},
-            "evaluator": ev_info, "result": res, "effects0": effects0}
+            "evaluator": ev_info, "result": res, "effects0": effects0, "ds": ds, "vehicle": veh}
+
+
+def refit_hybrid(out: dict, *, mode: str = "same", split: str | None = None, split_source: str = "",
+                 progress=None) -> dict:
+    """The hybrid before/after; sets ``out["hybrid"]`` and returns it.
+
+    ``mode``: ``same`` re-fits the parent's residual models (same family, features, history,
+    hyperparameters and seed, same split by whole tests: ``split`` as fit-residual's --split) on
+    the physics with the traced effects; ``none`` carries them over unchanged (no hybrid after).
+    """
+    from phevcal.diagnose import hybrid as hy
+
+    if mode not in hy.REFIT_MODES:
+        raise PhevcalError(f"unknown --refit '{mode}'", channel="--refit", fix="use same or none")
+    info, res = out["plant_info"], out["result"]
+    models = hy.load_models(info)
+    h = {"mode": mode, "split": split, "split_source": split_source, "errors": [], "residual_left": {},
+         "refit_models": None}
+    if not models:
+        h["status"] = "no residual models in the parent plant (physics only): the hybrid is the physics"
+    elif not res["effects"]:
+        h["status"] = "no effect traced: the physics and the residual models are unchanged"
+    elif mode == "none":
+        h["status"] = ("not refit (--refit none): the parent's residual models are carried over unchanged, "
+                       "fitted on the parent's physics; no hybrid after is reported")
+    else:
+        say = progress or (lambda m: None)
+        veh, ds = out["vehicle"], out["ds"]
+        dt_s = float(info["plant"].get("dt_s", 1.0))
+        say("[diagnose] hybrid: preparing the tests with the parent's physics")
+        before = hy.prepare_tests(ds, veh, out["effects0"], dt_s=dt_s, split=split)
+        say("[diagnose] hybrid: preparing the tests with the diagnosed physics")
+        after = hy.prepare_tests(ds, veh, list(out["effects0"]) + list(res["effects"]), dt_s=dt_s, split=split)
+        if not after:
+            raise PhevcalError(f"no test of dataset {out['dataset']['ref']} falls in a split of the residual fit "
+                               f"({split or 'the default split'})", channel="--split",
+                               fix="pass --split as fit-residual had it, or --refit none")
+        say("[diagnose] hybrid: re-fitting the residual models on the diagnosed physics")
+        cool_t = float(veh.to_dict()["spec"]["engine"]["mvm"]["coolant_target_c"])
+        rf = hy.refit(after, models, coolant_target_c=cool_t, progress=progress)
+        cmp_ = hy.compare(before, models, after, rf["models"])
+        h.update(cmp_)
+        h["status"] = "refit"
+        h["refit_models"] = rf["models"]
+        h["fit"] = {"comparison": rf["fit"]["comparison"], "chosen": rf["fit"]["chosen"],
+                    "fit_s": rf["fit"]["fit_s"], "info": rf["fit"]["info"]}
+        h["settings"] = {t: {"family": o["families"][0], "history": o["history"], "n_history": o["n_history"],
+                             "features": rf["settings"]["features"][t]}
+                         for t, o in rf["settings"]["per_target"].items()}
+        h["seed"] = rf["settings"]["seed"]
+        h["tests"] = {t["id"]: t["split"] for t in after}
+        lin = info.get("lineage") or {}
+        if lin.get("dataset_hash") and lin.get("dataset_hash") != out["dataset"]["hash"]:
+            h["note"] = (f"the parent's models were fitted on dataset {lin.get('dataset')}; they are refit on "
+                         f"{out['dataset']['ref']}")
+    out["hybrid"] = h
+    return h
+
+
+def hybrid_record(h: dict | None) -> dict | None:
+    """The JSON-able part of ``out["hybrid"]`` (what --json prints and the store keeps)."""
+    if h is None:
+        return None
+    return {k: v for k, v in h.items() if k not in ("refit_models", "errors")}
 
 
 def write_plant(out: dict, *, run_id=None) -> dict:
+    from phevcal.diagnose.hybrid import load_models
     from phevcal.plant.artifact import save_plant
-    from phevcal.residual.model import ResidualModel
 
     info = out["plant_info"]
     res = out["result"]
     m = info["manifest"]
-    residuals = {t: ResidualModel.load(Path(info["path"]) / "residual" / t) for t in info.get("residual_specs", {})}
+    h = out.get("hybrid") or {}
     metrics = dict(info.get("metrics") or {})
-    metrics["diagnosis"] = {"effects": [effect_record(e) for e in res["effects"]], "errors": res["errors"],
-                            "run_id": run_id,
-                            "residual_models": ("carried over from the parent plant, fitted on its physics "
-                                                "(without these effects): refit them" if residuals else "none")}
+    if h.get("refit_models"):
+        residuals = dict(h["refit_models"])
+        how = (f"re-fitted on the diagnosed physics by diagnosis run {run_id} (same family, features, history, "
+               f"hyperparameters, seed {h.get('seed')} and split)")
+        parent_cmp = {k: metrics.pop(k) for k in ("comparison", "chosen", "fit_s", "info", "headline") if k in metrics}
+        metrics.update(h["fit"])
+        metrics["parent_residual_fit"] = parent_cmp
+    else:
+        residuals = load_models(info)
+        how = ("carried over from the parent plant, fitted on its physics (without these effects): refit them"
+               if residuals else "none")
+    metrics["diagnosis"] = {"effects": [effect_record(e) for e in res["effects"]],
+                            "errors": res["errors"] + list(h.get("errors") or []),
+                            "run_id": run_id, "residual_models": how,
+                            "residual_left": h.get("residual_left") or {}}
     lineage = {"parent_plant": f"{m['name']}@{m['version']}", "parent_content_hash": m.get("content_hash"),
                "dataset": out["dataset"]["ref"], "dataset_hash": out["dataset"]["hash"],
-               "diagnosis_run": run_id, "stage": "diagnose"}
+               "diagnosis_run": run_id, "stage": "diagnose",
+               "residual_refit": ({"mode": h.get("mode"), "seed": h.get("seed"), "split": h.get("split"),
+                                   "split_source": h.get("split_source"), "settings": h.get("settings")}
+                                  if h.get("refit_models") else {"mode": h.get("mode", "none"), "carried_over": bool(residuals)})}
     if not res["effects"]:
         raise PhevcalError("no effect was traced: the plant is unchanged and no new version is written",
                            fix="nothing to do")

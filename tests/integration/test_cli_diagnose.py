@@ -80,8 +80,9 @@ def planted(home):
     return _diagnose("planted")
 
 
-def _heldout(out, target, stage):
-    return [e for e in out["errors"] if e["target"] == target and e["split"] == "held_out" and e["stage"] == stage][0]
+def _heldout(out, target, stage, model="physics"):
+    return [e for e in out["errors"] if e["target"] == target and e["split"] == "held_out" and e["stage"] == stage
+            and e["model"] == model][0]
 
 
 def _terms(out, target):
@@ -199,3 +200,75 @@ def test_bad_input(home):
     assert r.exit_code != 0
     r = runner.invoke(app, ["diagnose", "--plant", "nominal@v1", "--dataset", "planted", "--heldout", "nosuch"])
     assert r.exit_code == 2 and "nosuch" in r.output and "--heldout" in r.output
+
+
+# ------------------------------------------------------------------ the hybrid plant before / after
+HYB_SPLIT = "train=udds;validation=hwfet;test=wltc"
+HYB_FEATURES = "coolant=eng_speed_rpm,eng_torque_nm,coolant_dynamic_c;fuel=eng_speed_rpm,eng_torque_nm,coolant_temp_c"
+
+
+@pytest.fixture(scope="module")
+def hybrid(home):
+    """A hybrid parent plant: the nominal physics + small MLP residual models fitted (fit-residual, a
+    small budget) on the planted logs, whose residual holds the planted effects; then diagnosed."""
+    import shutil
+    runner = CliRunner()
+    d = home / "hyb"
+    d.mkdir()
+    files = []
+    for i, (cy, *_rest) in enumerate(PIECES):  # test ids name their cycle, for fit-residual's split
+        files.append(str(shutil.copy(home / f"planted_{i}.parquet", d / f"{cy}_{i}.parquet")))
+    r = runner.invoke(app, ["ingest", *files, "--name", "hyb", "--rate-hz", "1", "--json"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["fit-residual", "--dataset", "hyb", "--base-plant", "nominal@v1", "--name", "hyb",
+                            "--model", "mlp", "--max-epochs", "8", "--features", HYB_FEATURES, "--split", HYB_SPLIT,
+                            "--history", "off", "--json"])
+    assert r.exit_code == 0, r.output
+    parent = json.loads(r.stdout)
+    r = runner.invoke(app, ["diagnose", "--plant", "hyb@v1", "--dataset", "hyb", "--target", "fuel", "--heldout",
+                            "wltc_3", "--max-effects", "3", "--json"])
+    assert r.exit_code == 0, r.output
+    return parent, json.loads(r.stdout)
+
+
+def test_hybrid_refit_on_the_diagnosed_physics(hybrid):
+    from phevcal.plant.artifact import read_plant
+    from phevcal.tracking import Store
+    parent, out = hybrid
+    h = out["hybrid"]
+    assert h["status"] == "refit" and h["split"] == HYB_SPLIT and h["split_source"] == f"fit run {parent['run_id']}"
+    # the new plant carries re-fitted models: same family / features / history, new weights
+    old, new = read_plant("hyb@v1"), read_plant(f"hyb@{out['plant']['version']}")
+    for t in ("coolant", "fuel"):
+        assert new["residual_specs"][t] == old["residual_specs"][t]
+        assert (new["manifest"]["files"][f"residual/{t}/model.json"]
+                != old["manifest"]["files"][f"residual/{t}/model.json"])
+    assert new["lineage"]["residual_refit"]["mode"] == "same" and new["lineage"]["parent_plant"] == "hyb@v1"
+    assert new["metrics"]["parent_residual_fit"]["comparison"] == old["metrics"]["comparison"]
+    # full hybrid (physics + residual) per target and test, before (old plant) and after (new plant)
+    hyb = [e for e in out["errors"] if e["model"] == "hybrid"]
+    assert {(e["target"], e["stage"]) for e in hyb} == {(t, s) for t in ("coolant", "fuel") for s in ("before", "after")}
+    assert {e["test"] for e in hyb if e["split"] == "held_out"} == {"wltc_1", "wltc_3"}
+    for test in ("wltc_1", "wltc_3"):
+        b = [e for e in hyb if e["target"] == "fuel" and e["test"] == test and e["stage"] == "before"][0]
+        a = [e for e in hyb if e["target"] == "fuel" and e["test"] == test and e["stage"] == "after"][0]
+        assert a["mae"] < b["mae"] and a["unit"] == "g/s", (b, a)
+    # what is left for the learned model: the traced effects take most of the fuel residual away
+    left = h["residual_left"]["fuel"]["held_out"]
+    assert left["residual_energy_left_share"] < 0.5 and left["physics_residual_rms_after"] < left["physics_residual_rms_before"]
+    st = Store()
+    keys = {m["key"] for m in st.get_run(out["run_id"])["metrics"]}
+    st.close()
+    assert "fuel/wltc_3/after/hybrid/mae" in keys and "hybrid/fuel/held_out/residual_energy_left_share" in keys
+
+
+def test_hybrid_refit_none_carries_the_models_over(hybrid):
+    from phevcal.plant.artifact import read_plant
+    r = CliRunner().invoke(app, ["diagnose", "--plant", "hyb@v1", "--dataset", "hyb", "--target", "electrical",
+                                 "--heldout", "wltc_3", "--max-effects", "1", "--refit", "none", "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["hybrid"]["status"].startswith("not refit") and not [e for e in out["errors"] if e["model"] == "hybrid"]
+    old, new = read_plant("hyb@v1"), read_plant(f"hyb@{out['plant']['version']}")
+    assert new["manifest"]["files"]["residual/fuel/model.json"] == old["manifest"]["files"]["residual/fuel/model.json"]
+    assert new["lineage"]["residual_refit"] == {"mode": "none", "carried_over": True}
