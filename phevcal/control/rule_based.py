@@ -109,6 +109,23 @@ def _veh_engine_max_kw(veh) -> float:
     return 120.0  # Table 1 of the paper
 
 
+def _ev_wheel_torque_fn(veh):
+    """(wheel radius m, f(wheel speed rad/s) -> the most wheel torque MG2 alone gives, N m), or None when
+    the vehicle parameters do not carry them."""
+    try:
+        r = float(veh.wheel_radius_m)
+        ratio = float(veh.mot_ratio)
+        mot = veh.mot_map
+        eta = _veh_get(veh, ("driveline.gear_efficiency_frac",), 0.97)
+    except (AttributeError, TypeError, ValueError):
+        return None
+
+    def f(wheel_radps):
+        rpm = np.asarray(wheel_radps, float) * ratio * 60.0 / (2 * np.pi)
+        return np.asarray(mot.max_torque_nm(rpm), float) * ratio * eta
+    return r, f
+
+
 class RuleBasedController:
     """CD/CS rule-based strategy with thresholds, hysteresis and dwell times (see module doc)."""
 
@@ -126,6 +143,7 @@ class RuleBasedController:
         self.eng_max_kw = _veh_engine_max_kw(veh) if veh is not None else 120.0
         self.aux_kw = _veh_get(veh, ("aux_load_kw", "vehicle.aux_load_kw", "spec.vehicle.aux_load_kw"), 0.4)
         self.eta_gear = _veh_get(veh, ("driveline.gear_efficiency_frac",), 0.97)
+        self._ev_torque = _ev_wheel_torque_fn(veh)
         self.reset()
 
     @staticmethod
@@ -197,7 +215,14 @@ class RuleBasedController:
         v_on = np.where(cs, pe["cs_speed_on_mps"], pe["cd_speed_on_mps"])
         v_off = np.where(cs, pe["cs_speed_off_mps"], pe["cd_speed_off_mps"])
 
-        want_start = (demand > on_thr) | (speed > v_on) | (cs & self._low_soc)
+        # EV cannot deliver the wheel torque (MG2's torque limit at low speed): the engine must help,
+        # whatever the dwell timer says (driver demand first, as a production VCU does).
+        torque_short = np.zeros(shape, dtype=bool)
+        if self._ev_torque is not None:
+            w = speed / self._ev_torque[0]
+            need = np.where(w > 0.1, demand * 1e3 / np.maximum(w, 0.1), 0.0)
+            torque_short = need > pe["ev_torque_margin_frac"] * self._ev_torque[1](w)
+        want_start = (demand > on_thr) | (speed > v_on) | (cs & self._low_soc) | torque_short
         want_stop = (demand < off_thr) & (speed < v_off) & ~(cs & self._low_soc)
         # After a cold start a running engine stays on while the vehicle moves.
         want_stop &= ~(cold & (speed > 0.5))
@@ -206,7 +231,8 @@ class RuleBasedController:
         on = self._eng_on
         can_switch_off = self._t_state >= pt["min_on_s"]
         can_switch_on = self._t_state >= pt["min_off_s"]
-        new_on = np.where(on, ~(want_stop & can_switch_off), want_start & can_switch_on)
+        want_stop &= ~torque_short
+        new_on = np.where(on, ~(want_stop & can_switch_off), (want_start & can_switch_on) | torque_short)
         switched = new_on != on
         self._t_state = np.where(switched, 0.0, self._t_state)
         self._eng_on = new_on

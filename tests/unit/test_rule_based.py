@@ -137,3 +137,24 @@ def test_closed_loop_on_the_physics_plant_is_charge_sustaining():
     assert 3.5 < l100[0] < 8.0
     assert soc[1] < 0.60 - 0.02 and l100[1] < 0.5 * l100[0]   # charge depleting drives mostly electric
     assert unmet < 1.0
+
+
+def test_engine_starts_when_ev_is_torque_limited_even_within_min_off():
+    """Low speed, hard acceleration: MG2 alone cannot give the wheel torque -> engine on at once
+    (the dwell timer does not hold it off); the same power at a higher speed stays electric."""
+    from phevcal.vehicles import load_vehicle
+    veh = load_vehicle("paper_phev")
+    rb = RuleBasedController(veh, dt_s=1.0).reset(soc_target_frac=0.34)
+    r_w = veh.wheel_radius_m
+    t_max = float(veh.mot_map.max_torque_nm(3.0 / r_w * veh.mot_ratio * 60 / (2 * np.pi))) * veh.mot_ratio
+    demand_kw = 1.2 * t_max * 3.0 / r_w / 1e3          # 20 % above MG2's wheel torque at 3 m/s
+    assert demand_kw < OFF                              # far below the power threshold
+    rb.act(obs(ON + 5.0, v=3.0))                        # on ...
+    for _ in range(int(MIN_ON)):
+        rb.act(obs(0.0, v=3.0))                         # ... and off again: the min-off timer runs now
+    assert not rb.last["eng_on_cmd"]
+    rb.act(obs(demand_kw, v=3.0))
+    assert rb.last["eng_on_cmd"]
+    rb2 = RuleBasedController(veh, dt_s=1.0).reset(soc_target_frac=0.34)
+    rb2.act(obs(demand_kw, v=12.0))   # same power, a quarter of the torque
+    assert not rb2.last["eng_on_cmd"]
