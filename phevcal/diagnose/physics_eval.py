@@ -8,7 +8,10 @@ exactly where the plant adds it (docs/CONTRACTS.md, effects):
   (``phevcal.residual.replay``, m^a of Eq. 11) when it is installed, else the quasi-static map
   m^q (``EngineMap.fuel_rate_gps``). ``fuel_rate_gps`` effects add to it while the engine runs.
   The effect-state signal ``fuel_rate_gps`` is the quasi-static m^q before effects, as the plant
-  hands it to its effects.
+  and the residual replay hand it to their effects (phevcal/physics/declared.py says why). The
+  fuel effects are added to m^a replayed *without* them: the heat of the extra fuel, which in the
+  plant warms the coolant and so shifts m^d slightly, is left out here (≈0.1 % of the fuel for a
+  +10 % enrichment; tests/unit/test_diagnose_effect_state.py).
 * **electrical** — model battery power from the logged machine operating points
   (``MachineMap.elec_power_kw`` of MG1 and MG2) plus the vehicle's declared auxiliary load and
   the engine's start energy on the step it starts (as the plant draws it);

@@ -35,6 +35,17 @@ product        factors=[spec, spec]  product of the factor bases (each a {signal
                                      params} dict; ``signal`` of the term is descriptive)
 ============== ===================== ==================================================
 
+The fuel signal a term sees: ``fuel_rate_gps`` of the effect-state dict is the quasi-static map
+fuel m^q at the step's engine operating point, *before* effects -- in the plant
+(``PhysicsPlant.step``), in the residual room's replay and in the diagnosis' evaluator alike
+(tests/unit/test_diagnose_effect_state.py). A percentage change of fuel (``coef × fuel_rate_gps ×
+step(...)``) is therefore a percentage of m^q, not of the averaged m^a of Eq. (11) that the plant
+reports. m^q is the right reference for a declared effect: it is a function of this step's speed
+and torque only (no mean-value-model state, so the effect does not depend on the history the
+MVM carries), it is what the quasi-static kernel of ECMS and DP computes, and it is what an
+effect planted through synth's plug-ins sees, so a traced coefficient means the same thing in
+every model that evaluates it.
+
 ``rate``, ``lag`` and ``integral`` keep state between steps; ``reset()`` clears it (the plant
 calls it, when present, at ``reset``). :func:`basis_series` evaluates the same bases over a
 whole time series at once (used by the diagnosis) and agrees with stepping.
