@@ -76,14 +76,18 @@ def run_pipeline(pipeline: str, *, as_json: bool, dry_run: bool, only, force, db
                 typer.echo("nothing would run")
         emit(result, as_json, human)
         return result, 0
+    from phevcal.pipeline.signals import EXIT_SIGINT, EXIT_SIGTERM, describe, sigterm_as_interrupt
     try:
-        summary = runner.run()
-    except KeyboardInterrupt:
-        log("interrupted: the pipeline run and the running stage are marked 'interrupted' in the "
+        with sigterm_as_interrupt():        # SIGTERM is handled like Ctrl-C
+            try:
+                summary = runner.run()
+            finally:
+                ex.shutdown()
+    except KeyboardInterrupt as e:
+        why = describe(e)
+        log(f"interrupted ({why}): the pipeline run and the running stage are marked 'interrupted' in the "
             "tracking store; run the same command again to resume (finished stages are reused)")
-        raise typer.Exit(code=130)
-    finally:
-        ex.shutdown()
+        raise typer.Exit(code=EXIT_SIGTERM if why == "SIGTERM" else EXIT_SIGINT)
     if emit_result:
         emit(summary, as_json, print_summary)
     code = 0
@@ -110,7 +114,8 @@ def command(
     """Run a pipeline definition, skipping stages whose inputs, params and code are unchanged.
 
     A stage that is not built yet is reported as not available (exit 3); a failing stage stops
-    the run (exit 1) with earlier artifacts intact; Ctrl-C marks the run interrupted (exit 130).
+    the run (exit 1) with earlier artifacts intact; Ctrl-C or SIGTERM marks the run interrupted
+    (exit 130 / 143) and the same command resumes it.
     """
     import sys
     _, code = run_pipeline(pipeline, as_json=as_json, dry_run=dry_run, only=only, force=force, db=db,

@@ -131,6 +131,10 @@ def _worker_init():
     # (torch, numpy's BLAS and xgboost read these when they are first imported in the worker)
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+    # Ctrl-C in a terminal reaches the whole process group: the driver decides (it records the
+    # interruption and terminates the workers), the workers do not each print a traceback
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 class RayExecutor(Executor):

@@ -11,8 +11,8 @@ For each step, in file order:
 4. otherwise the stage runs; its JSON document is kept as an artifact
    (``$PHEVCAL_HOME/pipeline/results/<key>/result.json``), its outputs, lineage and metrics are
    recorded, and the run is marked finished; a failure marks it failed and stops the pipeline
-   (earlier artifacts are untouched: stages never modify their inputs); Ctrl-C marks the step
-   and the pipeline run interrupted and re-raises.
+   (earlier artifacts are untouched: stages never modify their inputs); Ctrl-C or SIGTERM
+   (``phevcal.pipeline.signals``) marks the step and the pipeline run interrupted and re-raises.
 
 A whole pipeline invocation is a run of stage ``pipeline`` whose params list every step with
 its decision and the run id that holds its outputs. Resuming after an interruption is the same
@@ -31,6 +31,7 @@ from phevcal.atomic import atomic_dir
 from phevcal.errors import NotBuiltError, PhevcalError
 from phevcal.hashing import sha256_file, sha256_json
 from phevcal.paths import artifacts_root
+from phevcal.pipeline.signals import Terminated, describe, received_sigterm
 from phevcal.pipeline.spec import PipelineSpec, StepSpec
 from phevcal.pipeline.stages import STAGES, Artifact, code_hash
 
@@ -257,23 +258,35 @@ class Runner:
                                         "result_path": str(res_path)})
             self.store.finish_run(rid, "finished")
             plan.outputs, plan.metrics, plan.status = out.outputs, out.metrics, "finished"
-        except KeyboardInterrupt:
-            self.store.finish_run(rid, "interrupted", error="KeyboardInterrupt")
-            plan.status, plan.error = "interrupted", "interrupted (Ctrl-C)"
-            raise
         except NotBuiltError as e:
             self.store.finish_run(rid, "failed", error=str(e))
             plan.status, plan.action, plan.error = "not_available", "not_available", str(e)
         except PhevcalError as e:
+            if received_sigterm():
+                self._interrupted(rid, plan, "SIGTERM")
+                raise Terminated() from e
             self.store.finish_run(rid, "failed", error=str(e)[:2000])
             plan.status, plan.error = "failed", str(e)
-        except Exception as e:  # noqa: BLE001 -- a stage's bug: record it, stop, show it
-            import traceback
-            tb = traceback.format_exc(limit=6)
-            self.store.finish_run(rid, "failed", error=f"{type(e).__name__}: {e}\n{tb}"[:4000])
-            plan.status, plan.error = "failed", f"{type(e).__name__}: {e}"
+        except KeyboardInterrupt as e:
+            self._interrupted(rid, plan, describe(e))
+            raise
+        except Exception as e:  # noqa: BLE001 -- SIGTERM to the process group: the pool's workers died first
+            if received_sigterm():
+                self._interrupted(rid, plan, "SIGTERM")
+                raise Terminated() from e
+            self._failed(rid, plan, e)
         finally:
             plan.seconds = time.monotonic() - t0
+
+    def _interrupted(self, rid, plan, why):
+        self.store.finish_run(rid, "interrupted", error=f"interrupted ({why})")
+        plan.status, plan.error = "interrupted", f"interrupted ({why})"
+
+    def _failed(self, rid, plan, e):
+        import traceback
+        tb = traceback.format_exc(limit=6)
+        self.store.finish_run(rid, "failed", error=f"{type(e).__name__}: {e}\n{tb}"[:4000])
+        plan.status, plan.error = "failed", f"{type(e).__name__}: {e}"
 
     def _run_stage(self, step: StepSpec, ups: dict[str, Artifact], rid: int, where: str):
         """Run the stage in the driver, or fan it out over its items on the executor."""
@@ -352,8 +365,8 @@ class Runner:
                 if step.name not in plans:
                     plans[step.name] = StepPlan(step.name, step.uses, "not_reached",
                                                 "not reached: an earlier stage failed", status="not_reached")
-        except KeyboardInterrupt:
-            status, error = "interrupted", "interrupted (Ctrl-C)"
+        except KeyboardInterrupt as e:
+            status, error = "interrupted", f"interrupted ({describe(e)})"
             for step in self.spec.steps:
                 plans.setdefault(step.name, StepPlan(step.name, step.uses, "not_reached",
                                                      "not reached: interrupted", status="not_reached"))

@@ -75,6 +75,7 @@ def sleep(params: dict, inputs: dict) -> dict:
     root = artifacts_root() / "selftest"
     root.mkdir(parents=True, exist_ok=True)
     (root / "sleeping").write_text(str(os.getpid()))
+    (root / f"sleeping-{os.getpid()}").write_text(str(os.getpid()))     # one per process (fan-out tests)
     time.sleep(float(params.get("seconds", 30)))
     return {"result": {"slept_s": float(params.get("seconds", 30))}}
 

@@ -184,8 +184,9 @@ def invoke_cli(argv: list[str]) -> dict:
     except click.UsageError as e:
         raise PhevcalError(f"'phevcal {' '.join(argv)}': {e.format_message()}",
                            fix="check the stage's params in the pipeline file") from None
-    except click.Abort:
-        raise KeyboardInterrupt from None
+    except click.Abort:                 # click turns Ctrl-C / SIGTERM (phevcal.pipeline.signals) into Abort
+        from phevcal.pipeline.signals import Terminated, received_sigterm
+        raise (Terminated() if received_sigterm() else KeyboardInterrupt()) from None
     if code:
         msg = [ln for ln in err.getvalue().strip().splitlines() if ln.strip()]
         last = msg[-1] if msg else f"exit code {code}"

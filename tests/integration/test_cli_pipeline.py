@@ -171,8 +171,7 @@ def test_ctrl_c_in_a_real_process_marks_the_run_interrupted(env):
         function = "phevcal.pipeline.selftest:sleep"
         seconds = 60
     """))
-    proc = subprocess.Popen([sys.executable, "-m", "phevcal.cli.main", "run", str(p)], cwd=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _phevcal(["run", str(p)], env)
     marker = env / "art" / "selftest" / "sleeping"
     t0 = time.monotonic()
     while not marker.exists() and time.monotonic() - t0 < 60 and proc.poll() is None:
@@ -188,3 +187,92 @@ def test_ctrl_c_in_a_real_process_marks_the_run_interrupted(env):
     assert pipe["params"]["steps"]["first"]["status"] == "finished"
     assert pipe["params"]["steps"]["slow"]["status"] == "interrupted"
     assert st.list_runs(status="running") == []                   # nothing left half-open
+
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _phevcal(args, cwd):
+    """``python -m phevcal.cli.main ARGS`` in a real process (the working tree on its path)."""
+    import os
+    import subprocess
+    import sys
+    penv = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+                OMP_NUM_THREADS="1")
+    return subprocess.Popen([sys.executable, "-m", "phevcal.cli.main", *args], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=penv)
+
+
+SLOW = """
+[pipeline]
+name = "slow"
+[[stage]]
+name = "first"
+uses = "python"
+[stage.params]
+function = "phevcal.pipeline.selftest:write_value"
+tag = "first"
+[[stage]]
+name = "slow"
+uses = "python"
+needs = ["first"]
+[stage.params]
+function = "phevcal.pipeline.selftest:sleep"
+seconds = {seconds}
+{fan_out}
+"""
+
+
+def _alive(pid: int) -> bool:
+    import os
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:                                  # a zombie (exited, not yet reaped) is not running
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ", 1)[1][0] != "Z"
+    except OSError:
+        return True
+
+
+@pytest.mark.parametrize("fan_out", [False, True], ids=["in-driver", "pool-workers"])
+def test_sigterm_marks_the_run_interrupted_stops_workers_and_rerun_resumes(env, fan_out):
+    import signal
+    import time
+
+    from phevcal.tracking import Store
+    p = env / "slow.toml"
+    fo = "fan_out = { part = [0, 1] }" if fan_out else ""
+    p.write_text(SLOW.format(seconds=60, fan_out=fo))
+    args = ["run", str(p)] + (["--workers", "2"] if fan_out else [])
+    proc = _phevcal(args, env)
+    sel = env / "art" / "selftest"
+    t0 = time.monotonic()
+    want = 2 if fan_out else 1
+    while len(list(sel.glob("sleeping-*"))) < want and time.monotonic() - t0 < 90 and proc.poll() is None:
+        time.sleep(0.1)
+    pids = [int(f.read_text()) for f in sel.glob("sleeping-*")]
+    assert len(pids) == want, proc.communicate()
+    assert (proc.pid in pids) != fan_out                   # the sleep runs in the driver / in pool workers
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, (out, err)
+    assert "interrupted (SIGTERM)" in err and "marked 'interrupted'" in err
+    st = Store()
+    pipe = st.list_runs(stage="pipeline")[0]
+    assert pipe["status"] == "interrupted" and "SIGTERM" in pipe["error"]
+    assert pipe["params"]["steps"]["first"]["status"] == "finished"
+    assert pipe["params"]["steps"]["slow"]["status"] == "interrupted"
+    assert st.list_runs(status="running") == []                   # nothing left marked running
+    t1 = time.monotonic()
+    while any(_alive(x) for x in pids) and time.monotonic() - t1 < 10:
+        time.sleep(0.1)
+    assert not any(_alive(x) for x in pids), "a pool worker outlived the driver"
+    # the same pipeline again resumes: the finished stage is reused, the interrupted one runs
+    p.write_text(SLOW.format(seconds=0, fan_out=fo))
+    proc = _phevcal(args + ["--json"], env)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    doc = json.loads(out)
+    assert doc["cached"] == ["first"] and doc["ran"] == ["slow"]
