@@ -147,8 +147,7 @@ def _train_one(cfg, handle, name, refs, train, save_agent):
                                             "final_soc_frac": rec["final_soc_frac"]}, step=rec["episode"])
             def on_eval(rec):
                 if store is not None:
-                    m = {"eval_return": rec["return"], "eval_fuel_l": rec["fuel_l"],
-                         "eval_final_soc_frac": rec["final_soc_frac"]}
+                    m = {f"eval_{k}": rec[k] for k in ("return", "fuel_l", "final_soc_frac") if k in rec}
                     for k in ("val_corrected_l_per_100km", "val_max_soc_dev_frac"):
                         if k in rec:
                             m[k] = rec[k]

@@ -272,7 +272,8 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, on_eval=
     evals: list[dict] = json.loads(state_f.read_text()).get("evals", []) if state_f.exists() else []
     eval_env = make_env(cfg.strategy, plant_handle, cfg.cycle, tau=cfg.tau, decision_s=cfg.decision_s, dt_s=cfg.dt_s,
                         soc_target_frac=cfg.soc_target_frac, reward_scale=cfg.reward_scale, algo=cfg.algo,
-                        dqn_bins=cfg.dqn_bins) if cfg.select_best else None
+                        dqn_bins=cfg.dqn_bins) if cfg.select_best and not cfg.val_cycles else None
+    do_eval = bool(cfg.select_best)
     val_envs = [(c, make_env(cfg.strategy, plant_handle, c, tau=cfg.tau, decision_s=cfg.decision_s, dt_s=cfg.dt_s,
                              soc_target_frac=cfg.soc_target_frac, reward_scale=cfg.reward_scale, algo=cfg.algo,
                              dqn_bins=cfg.dqn_bins))
@@ -280,10 +281,12 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, on_eval=
 
     def evaluate_policy():
         """Deterministic episodes from the target SOC on the training cycle and the validation cycles."""
-        info = _deterministic_episode(model, eval_env, cfg.soc_target_frac)
-        rec = {"after_episode": len(curve), "return": float(info["episode_return"]),
-               "fuel_l": float(info["episode_fuel_g"]) / 745.0, "final_soc_frac": float(info["final_soc_frac"])}
-        if val_envs:
+        rec = {"after_episode": len(curve)}
+        if not val_envs:    # with validation cycles the training-cycle run is skipped (it costs as much as they do)
+            info = _deterministic_episode(model, eval_env, cfg.soc_target_frac)
+            rec.update({"return": float(info["episode_return"]), "fuel_l": float(info["episode_fuel_g"]) / 745.0,
+                        "final_soc_frac": float(info["final_soc_frac"])})
+        else:
             rec.update(validation_score([(c, e, _deterministic_episode(model, e, cfg.soc_target_frac))
                                          for c, e in val_envs], plant_handle.veh, cfg))
         best = max((selection_key(e) for e in evals), default=None)
@@ -313,7 +316,7 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, on_eval=
                     if on_episode is not None:
                         on_episode(rec)
                     if cfg.checkpoint_every and len(curve) % cfg.checkpoint_every == 0:
-                        if eval_env is not None:
+                        if do_eval:
                             evaluate_policy()
                         checkpoint()
             return True
@@ -322,13 +325,13 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, on_eval=
         todo = int(np.ceil(todo / cfg.n_envs)) * cfg.n_envs
     if todo > 0:
         model.learn(total_timesteps=todo * steps_per_ep, callback=CB(), reset_num_timesteps=resumed_from == 0)
-        if eval_env is not None and (not evals or evals[-1]["after_episode"] != len(curve)):
+        if do_eval and (not evals or evals[-1]["after_episode"] != len(curve)):
             evaluate_policy()
         checkpoint()
     wall = time.perf_counter() - t0
     selected = None
     final_model = model
-    if eval_env is not None and evals and (work / "best.zip").exists():
+    if do_eval and evals and (work / "best.zip").exists():
         keys = [selection_key(e) for e in evals]
         selected = evals[max(range(len(evals)), key=lambda j: keys[j])]
         final_model = Algo.load(work / "best.zip", device="cpu")
