@@ -68,6 +68,11 @@ def command(
     def human(i):
         typer.echo(f"report: {i['html']}  ({i['sections_filled']} of {len(i['sections'])} sections with data, "
                    f"{len(i['figures'])} figures as PNG in {Path(i['html']).parent / 'figures'})")
+        if i.get("run_status") not in (None, "finished"):
+            from phevcal.report.sections import STEP_STATUS
+            typer.echo(f"pipeline run {i['pipeline_run']} is {i['run_status']}: stages that finished are shown")
+            for s in i.get("steps") or []:
+                typer.echo(f"  {s['name']:<20} {STEP_STATUS.get(s['status'] or '', s['status'])}")
         for s in i["sections"]:
             typer.echo(f"  [{'x' if s['filled'] else ' '}] {s['title']}" + ("" if s["filled"] else f" -- {s['missing']}"))
         print_headline(i["headline"])

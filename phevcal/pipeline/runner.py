@@ -223,7 +223,7 @@ class Runner:
         return list(plans.values())
 
     # ------------------------------------------------------------------ execution
-    def _execute(self, step: StepSpec, plan: StepPlan, ups: dict[str, Artifact], pipeline_run: int):
+    def _execute(self, step: StepSpec, plan: StepPlan, ups: dict[str, Artifact], pipeline_run: int, on_start=None):
         stage = STAGES[step.uses]
         ident = self._identity(step, ups)
         params = {"pipeline": self.spec.name, "step": step.name, "pipeline_run": pipeline_run, **ident}
@@ -231,6 +231,8 @@ class Runner:
         argv = stage.argv(step.params, ups, where) if step.uses != "report" else ["report"]
         rid = self.store.start_run(step_stage_name(step.uses), params, argv, input_hash=plan.key)
         plan.run_id = rid
+        if on_start is not None:
+            on_start()
         for a in ups.values():
             self.store.add_lineage(rid, artifact_sha256=a.sha256, path=a.path or None, kind=a.kind)
         t0 = time.monotonic()
@@ -330,6 +332,7 @@ class Runner:
         """Run the pipeline; returns the summary (also recorded as the pipeline run's params)."""
         spec_params = {"pipeline": self.spec.name, "path": str(self.spec.path),
                        "only": sorted(self.only), "force": sorted(self.force)}
+        self.mark_killed_runs()
         prid = self.store.start_run(PIPELINE_STAGE, spec_params, self.argv)
         plans: dict[str, StepPlan] = {}
         self._plans = plans
@@ -352,7 +355,8 @@ class Runner:
                     if self.progress:
                         self.progress(i, len(self.spec.steps), step.name, f"running ({plan.reason})")
                     ups, _ = self._upstream(step, plans)
-                    self._execute(step, plan, ups, prid)
+                    plan.status = "running"
+                    self._execute(step, plan, ups, prid, on_start=lambda: self._checkpoint(prid, plans))
                     if plan.status == "failed":
                         status, error = "failed", f"stage '{step.name}' failed: {plan.error}"
                         break
@@ -360,6 +364,7 @@ class Runner:
                         plan.reason = plan.error or plan.reason
                 else:
                     plan.status = {"skip": "cached"}.get(plan.action, plan.action)
+                self._checkpoint(prid, plans)
             # steps never reached after a failure
             for step in self.spec.steps:
                 if step.name not in plans:
@@ -374,6 +379,32 @@ class Runner:
             raise
         summary = self._record_pipeline(prid, plans, status, error, time.monotonic() - t0)
         return summary
+
+    def mark_killed_runs(self) -> list[int]:
+        """Pipeline and stage runs still marked ``running`` whose process on this machine is gone (killed
+        with SIGKILL, power loss): mark them interrupted, so the store says what happened."""
+        from phevcal.report.data import process_alive
+        out = []
+        for r in self.store.list_runs(status="running", limit=1000):
+            if (r["stage"] == PIPELINE_STAGE or r["stage"].startswith("pipeline:")) and not process_alive(r):
+                self.store.finish_run(r["id"], "interrupted",
+                                      error=f"killed: process {r.get('pid')} ended without recording the end of "
+                                            "this run (found by the next pipeline run)")
+                out.append(r["id"])
+        return out
+
+    def _checkpoint(self, prid, plans) -> None:
+        """Record the steps as they stand (decided, running, done; the rest 'pending') in the pipeline
+        run, so that a run killed without a chance to clean up (SIGKILL, power loss) still tells the
+        report what finished."""
+        steps = {}
+        for st in self.spec.steps:
+            p = plans.get(st.name)
+            steps[st.name] = ({"stage": st.uses, "status": "pending", "run_id": None, "reason": "not reached yet",
+                               "error": None} if p is None else
+                              {"stage": p.uses, "status": p.status or "pending", "run_id": p.run_id,
+                               "reason": p.reason, "error": p.error})
+        self.store.log_params(prid, {"steps": steps})
 
     def _record_pipeline(self, prid, plans, status, error, seconds) -> dict:
         steps = [p.to_dict() for p in plans.values()]

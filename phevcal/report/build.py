@@ -55,9 +55,18 @@ def _html(data: ReportData, sections: list[Section], title: str, generated: str)
              f"tracking store <code>{esc(data.store_path)}</code>; generated {esc(generated)}. "
              f"{sum(s.filled for s in sections)} of {len(sections)} sections have data.</p>",
              f"<nav>{nav}</nav>"]
-    steps = [[s.name, s.stage, s.status or "–", s.run_id or "–"] for s in data.steps]
-    from phevcal.report.sections import table
-    parts.append("<h2 id='steps'>Pipeline stages</h2>" + table(["step", "stage", "status", "run holding its outputs"], steps))
+    from phevcal.report.sections import STEP_STATUS, table
+    if data.run_status and data.run_status != "finished":
+        what = {"running": "is still running", "killed": "did not finish: its process was killed (nothing "
+                "recorded its end)", "interrupted": "was interrupted", "failed": "stopped at a failing stage"}
+        parts.append(f"<p class='missing' id='run-status' data-status='{esc(data.run_status)}'>This pipeline run "
+                     f"{esc(what.get(data.run_status, data.run_status))}"
+                     f"{(': ' + esc(data.run_error)) if data.run_error else ''}. The stages that finished are "
+                     "shown; the others are marked below. Run the same pipeline again to resume.</p>")
+    steps = [[s.name, s.stage, s.status or "–", STEP_STATUS.get(s.status or "", ""),
+              s.run_id or "–", "yes" if s.ok else "no"] for s in data.steps]
+    parts.append("<h2 id='steps'>Pipeline stages</h2>" + table(
+        ["step", "stage", "status", "meaning", "run holding its outputs", "result in this report"], steps))
     for sec in sections:
         parts.append(f"<section id='{sec.id}' data-filled='{'yes' if sec.filled else 'no'}'><h2>{esc(sec.title)}</h2>")
         if not sec.filled:
@@ -103,6 +112,9 @@ def build_report(store, *, pipeline_run: int | None = None, pipeline_name: str |
         (tmp / "report.html").write_text(_html(data, sections, title, generated), encoding="utf-8")
         head = headline(data)
         meta = {"pipeline": data.pipeline, "pipeline_run": data.pipeline_run, "generated": generated,
+                "run_status": data.run_status,
+                "steps": [{"name": s.name, "stage": s.stage, "status": s.status, "run_id": s.run_id,
+                           "in_report": s.ok} for s in data.steps],
                 "sections": [{"id": s.id, "title": s.title, "filled": s.filled, "missing": s.missing,
                               "figures": [f.name for f in s.figures]} for s in sections], "headline": head}
         (tmp / "report.json").write_text(json.dumps(meta, indent=1, default=str))
@@ -119,4 +131,5 @@ def build_report(store, *, pipeline_run: int | None = None, pipeline_name: str |
     return {"html": str(out / "report.html"), "dir": str(out),
             "figures": [str(out / "figures" / f"{n}.png") for n in names],
             "sections": meta["sections"], "sections_filled": sum(s.filled for s in sections),
-            "headline": head, "pipeline": data.pipeline, "pipeline_run": data.pipeline_run}
+            "headline": head, "pipeline": data.pipeline, "pipeline_run": data.pipeline_run,
+            "run_status": data.run_status, "steps": meta["steps"]}

@@ -50,6 +50,8 @@ class ReportData:
     steps: list[StepData] = field(default_factory=list)
     extra_runs: dict[str, list[dict]] = field(default_factory=dict)   # stage -> runs (sil, ...)
     store_path: str = ""
+    run_status: str | None = None       # the pipeline run's status: finished | failed | interrupted | running | killed
+    run_error: str | None = None
 
     def by_stage(self, stage: str) -> list[StepData]:
         return [s for s in self.steps if s.stage == stage]
@@ -79,24 +81,65 @@ def _load_step(store, name, stage, status, run_id) -> StepData:
 
 
 def latest_pipeline_run(store, name: str | None = None) -> dict | None:
+    """The newest pipeline run (of pipeline ``name``) that recorded its steps -- finished or not."""
     for r in store.list_runs(stage="pipeline", limit=500):
-        if r["status"] == "running":
-            continue
         if name is None or (r.get("params") or {}).get("pipeline") == name:
-            if (r.get("params") or {}).get("steps"):
+            if (r.get("params") or {}).get("steps") or r["status"] != "finished":
                 return r
     return None
+
+
+def process_alive(run: dict) -> bool:
+    """Whether the process that recorded ``run`` still runs (same host, pid alive)."""
+    import os
+    import socket
+    pid, host = run.get("pid"), run.get("host")
+    if not pid or host != socket.gethostname():
+        return host != socket.gethostname()        # another machine: cannot tell, assume alive
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _steps_of(store, run: dict) -> dict:
+    """The steps of a pipeline run: its recorded ``steps`` (kept up to date while it runs), or, for a
+    run that recorded none (killed by an older phevcal), the stage runs that name it."""
+    steps = dict((run.get("params") or {}).get("steps") or {})
+    if not steps:
+        for r in reversed(store.list_runs(limit=5000)):
+            p = r.get("params") or {}
+            if r["stage"].startswith("pipeline:") and p.get("pipeline_run") == run["id"]:
+                steps[p.get("step", r["stage"])] = {"stage": r["stage"].split(":", 1)[1], "status": r["status"],
+                                                    "run_id": r["id"]}
+    if run["status"] == "running" and not process_alive(run):
+        # the pipeline's process is gone without recording its end (SIGKILL, power loss)
+        steps = {n: {**s, "status": {"running": "killed", "pending": "not_run"}.get(s.get("status"), s.get("status"))}
+                 for n, s in steps.items()}
+    for n, s in steps.items():        # a stage run's own record is the truth about it
+        if s.get("run_id") and s.get("status") in ("running", "killed"):
+            try:
+                st = store.get_run(s["run_id"])["status"]
+            except PhevcalError:
+                continue
+            if st != "running":
+                s["status"] = st
+    return steps
 
 
 def collect(store, *, pipeline_run: int | None = None, pipeline_name: str | None = None,
             steps: dict | None = None) -> ReportData:
     """Gather a report's data. ``steps`` (name -> {stage, status, run_id}) is given by the runner
     while the pipeline run is still going (the report is its last step)."""
+    run_status = run_error = None
     if steps is None:
         if pipeline_run is not None:
             run = store.get_run(pipeline_run)
             if run["stage"] == "pipeline":
-                steps = (run.get("params") or {}).get("steps") or {}
+                steps = _steps_of(store, run)
                 pipeline_name = (run.get("params") or {}).get("pipeline")
             elif run["stage"].startswith("pipeline:"):
                 p = run.get("params") or {}
@@ -107,15 +150,19 @@ def collect(store, *, pipeline_run: int | None = None, pipeline_name: str | None
                 raise PhevcalError(f"run {pipeline_run} is a '{run['stage']}' run, not a pipeline run",
                                    fix="pass the id of a 'pipeline' run (phevcal runs list), or --pipeline NAME")
         else:
-            r = latest_pipeline_run(store, pipeline_name)
-            if r is None:
+            run = latest_pipeline_run(store, pipeline_name)
+            if run is None:
                 what = f"of pipeline '{pipeline_name}'" if pipeline_name else ""
                 raise PhevcalError(f"no pipeline run {what} in the tracking store".replace("  ", " "),
                                    file=store.path, fix="run 'phevcal demo' or 'phevcal run pipelines/paper.toml' first")
-            pipeline_run = r["id"]
-            pipeline_name = (r.get("params") or {}).get("pipeline")
-            steps = r["params"]["steps"]
-    data = ReportData(pipeline=pipeline_name, pipeline_run=pipeline_run, store_path=str(store.path))
+            pipeline_run = run["id"]
+            pipeline_name = (run.get("params") or {}).get("pipeline")
+            steps = _steps_of(store, run)
+        run_status, run_error = run["status"], run.get("error")
+        if run_status == "running" and not process_alive(run):
+            run_status = "killed"
+    data = ReportData(pipeline=pipeline_name, pipeline_run=pipeline_run, store_path=str(store.path),
+                      run_status=run_status, run_error=run_error)
     for name, s in steps.items():
         if s.get("stage") == "report":
             continue

@@ -99,6 +99,14 @@ def _short_ref(path: str) -> str:
     return p.name or str(path)
 
 
+STEP_STATUS = {"finished": "ran in this pipeline run", "cached": "unchanged: outputs of an earlier run reused",
+               "failed": "failed", "interrupted": "interrupted (Ctrl-C / SIGTERM)", "running": "still running",
+               "killed": "did not finish: its process was killed", "pending": "not reached yet",
+               "not_run": "did not run: the pipeline run ended before it", "not_reached": "did not run: not reached",
+               "not_available": "not available (its command is not built)", "blocked": "blocked: an upstream "
+               "stage has no outputs", "excluded": "left out (--only)"}
+
+
 def not_yet(sec: Section, stage: str, data: ReportData, what: str = "") -> Section:
     steps = data.by_stage(stage)
     if not steps:
@@ -110,7 +118,14 @@ def not_yet(sec: Section, stage: str, data: ReportData, what: str = "") -> Secti
                "failed": f"the '{st.name}' stage failed (run {st.run_id})",
                "not_reached": "the pipeline stopped before this stage",
                "excluded": "the stage was left out (--only)",
-               "interrupted": "the stage was interrupted"}.get(st.status or "", f"status: {st.status}")
+               "interrupted": f"the '{st.name}' stage was interrupted (run {st.run_id})",
+               "running": f"the '{st.name}' stage is still running (run {st.run_id})",
+               "killed": f"the '{st.name}' stage's process was killed before it finished (run {st.run_id})",
+               "pending": "the pipeline run has not reached this stage yet",
+               "not_run": "the pipeline run ended before this stage ran",
+               "finished": f"the result document of run {st.run_id} is missing",
+               "cached": f"the result document of run {st.run_id} is missing"}.get(st.status or "",
+                                                                                  f"status: {st.status}")
     sec.missing = f"No data yet: {why}.{(' ' + what) if what else ''}"
     return sec
 

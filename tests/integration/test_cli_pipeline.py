@@ -276,3 +276,49 @@ def test_sigterm_marks_the_run_interrupted_stops_workers_and_rerun_resumes(env, 
     assert proc.returncode == 0, err
     doc = json.loads(out)
     assert doc["cached"] == ["first"] and doc["ran"] == ["slow"]
+
+
+def test_report_of_a_killed_pipeline_shows_what_finished_and_the_next_run_repairs_the_store(env):
+    """SIGKILL leaves no chance to clean up: the runner's step record (kept up to date while it runs)
+    still tells the report what finished; the next pipeline run marks the dead runs interrupted."""
+    import signal
+    import time
+
+    from phevcal.tracking import Store
+    p = env / "slow.toml"
+    p.write_text(SLOW.format(seconds=60, fan_out="") + textwrap.dedent("""
+        [[stage]]
+        name = "after"
+        uses = "python"
+        after = ["slow"]
+        [stage.params]
+        function = "phevcal.pipeline.selftest:write_value"
+        tag = "after"
+    """))
+    proc = _phevcal(["run", str(p)], env)
+    sel = env / "art" / "selftest"
+    t0 = time.monotonic()
+    while not list(sel.glob("sleeping-*")) and time.monotonic() - t0 < 90 and proc.poll() is None:
+        time.sleep(0.1)
+    assert list(sel.glob("sleeping-*")), proc.communicate()
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    r = invoke("report", "--json")
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["run_status"] == "killed"
+    assert {s["name"]: (s["status"], s["in_report"]) for s in doc["steps"]} == \
+        {"first": ("finished", True), "slow": ("killed", False), "after": ("not_run", False)}
+    html = Path(doc["html"]).read_text()
+    assert "did not finish: its process was killed" in html and "data-status='killed'" in html
+    r = invoke("report")                              # the human form says it too
+    assert "is killed" in r.stdout and "did not run" in r.stdout
+    st = Store()
+    assert len(st.list_runs(status="running")) == 2          # the pipeline run and its 'slow' stage
+    p.write_text(p.read_text().replace("seconds = 60", "seconds = 0"))
+    r = invoke("run", str(p), "--json")
+    assert r.exit_code == 0, r.output
+    assert st.list_runs(status="running") == []
+    killed = [x for x in st.list_runs(status="interrupted") if "killed" in (x["error"] or "")]
+    assert len(killed) == 2
+    assert json.loads(r.stdout)["cached"] == ["first"]

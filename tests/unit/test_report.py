@@ -114,3 +114,32 @@ def test_sil_section_draws_the_latency_histogram_of_recorded_runs(tmp_path):
     assert sil["filled"] and sil["figures"] == ["sil_latency_run1"]
     assert _png_std(Path(info["figures"][0]).read_bytes()) > 0.02
     assert "latency p99 [ms]" in Path(info["html"]).read_text()
+
+
+def test_report_of_an_unfinished_pipeline_run_shows_what_finished(example, tmp_path):
+    """A pipeline run that recorded no steps (still running, or killed by an older phevcal): its
+    finished stage runs are found through their pipeline_run and shown; the rest is marked."""
+    import subprocess
+    import sys
+    root, st, prid, info = example
+    ingest = next(r for r in st.list_runs(stage="pipeline:ingest") if r["status"] == "finished")
+    p2 = st.start_run("pipeline", {"pipeline": "example-unfinished", "path": "x.toml"}, [])
+    rid = st.start_run("pipeline:ingest", {"pipeline": "example", "step": "ingest", "pipeline_run": p2}, [])
+    st.log_params(rid, {"result_path": ingest["params"]["result_path"]})
+    st.finish_run(rid, "finished")
+    ev = st.start_run("pipeline:evaluate", {"pipeline": "example", "step": "evaluate", "pipeline_run": p2}, [])
+    out = build_report(st, pipeline_run=p2, out_dir=tmp_path / "r")
+    by = {s["id"]: s for s in out["sections"]}
+    assert out["run_status"] == "running"                    # this process recorded it and is alive
+    assert by["dataset"]["filled"] and not by["comparison"]["filled"]
+    assert "still running" in by["comparison"]["missing"]
+    assert {s["name"]: s["status"] for s in out["steps"]} == {"ingest": "finished", "evaluate": "running"}
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    with st._tx() as con:
+        con.execute("UPDATE runs SET pid=? WHERE id IN (?, ?)", (int(dead), p2, ev))
+    out = build_report(st, pipeline_run=p2, out_dir=tmp_path / "r")
+    by = {s["id"]: s for s in out["sections"]}
+    assert out["run_status"] == "killed" and by["dataset"]["filled"]
+    assert "killed before it finished" in by["comparison"]["missing"]
+    assert "did not finish: its process was killed" in Path(out["html"]).read_text()
