@@ -15,10 +15,11 @@ def print_compare(r: dict) -> None:
     a, b = r["a"], r["b"]
     typer.echo(f"A: {a.get('stage')} {a.get('id')}   B: {b.get('stage')} {b.get('id')}")
     w = max([len(m["metric"]) for m in r["metrics"]] + [6])
-    typer.echo(f"{'metric':<{w}}  {'A':>12}  {'B':>12}  {'B-A':>12}  {'B-A [%]':>8}")
+    u = max([len(m.get("unit") or "-") for m in r["metrics"]] + [4])
+    typer.echo(f"{'metric':<{w}}  {'unit':<{u}}  {'A':>12}  {'B':>12}  {'B-A':>12}  {'B-A [%]':>8}")
     for m in r["metrics"]:
-        typer.echo(f"{m['metric']:<{w}}  {fmt(m['a']):>12}  {fmt(m['b']):>12}  {fmt(m['diff']):>12}  "
-                   f"{fmt(m['diff_pct'], 1):>8}")
+        typer.echo(f"{m['metric']:<{w}}  {m.get('unit') or '-':<{u}}  {fmt(m['a']):>12}  {fmt(m['b']):>12}  "
+                   f"{fmt(m['diff']):>12}  {fmt(m['diff_pct'], 1):>8}")
 
 
 @handle_errors

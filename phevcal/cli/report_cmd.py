@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import typer
@@ -27,8 +28,9 @@ def command(
     run: int = typer.Option(None, "--run", help="Pipeline run id (phevcal runs list); default: the latest."),
     pipeline: str = typer.Option(None, "--pipeline", help="The latest run of this pipeline (e.g. demo, paper)."),
     out: Path = typer.Option(None, "--out", help="Output directory (default artifacts/reports/<pipeline>)."),
-    compare: list[str] = typer.Option(None, "--compare", help="Two run ids: metrics side by side instead "
-                                      "(same as 'phevcal gc --compare A,B')."),
+    compare: list[str] = typer.Option(None, "--compare", help="A,B: two run ids (or plant:NAME@vN): an HTML "
+                                      "report of their metrics side by side, with units, instead (the same "
+                                      "numbers as 'phevcal gc --compare A,B')."),
     db: Path = typer.Option(None, "--db", help="Tracking store (default $PHEVCAL_DB or artifacts/phevcal.db)."),
     as_json: bool = JSON_OPT,
 ):
@@ -50,10 +52,26 @@ def command(
                            fix="run 'phevcal demo' or 'phevcal run pipelines/paper.toml' first")
     if compare:
         from phevcal.cli.gc_cmd import compare_runs, print_compare
+        from phevcal.hashing import sha256_file
+        from phevcal.paths import artifacts_root
+        from phevcal.report.compare import build_compare_report
         ids = [x for c in compare for x in c.split(",") if x]
         if len(ids) != 2:
-            raise PhevcalError("--compare takes two run ids", fix="phevcal report --compare 12 --compare 15")
-        emit(compare_runs(st, ids[0], ids[1]), as_json, print_compare)
+            raise PhevcalError("--compare takes two run ids or plant versions",
+                               fix="phevcal report --compare 12,15  (or --compare plant:hybrid@v1,plant:hybrid@v2)")
+        cmp = compare_runs(st, ids[0], ids[1])
+        safe = "-".join(re.sub(r"[^A-Za-z0-9_.@-]+", "_", x) for x in ids)
+        info = build_compare_report(cmp, out or artifacts_root() / "reports" / f"compare-{safe}")
+        import sys
+        info["run_id"] = st.record_run(
+            "report", params={"compare": ids, "out": str(out) if out else None}, argv=["phevcal", *sys.argv[1:]],
+            metrics={"metrics_compared": len(info["metrics"])},
+            artifacts=[("report", info["html"], sha256_file(info["html"]))])
+
+        def human_cmp(i):
+            print_compare(i)
+            typer.echo(f"\ncompare report: {i['html']}")
+        emit(info, as_json, human_cmp)
         return
     import sys
 

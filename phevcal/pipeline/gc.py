@@ -112,6 +112,8 @@ def collect_garbage(store, root=None, dry_run: bool = True) -> dict:
 def _run_metrics(store, run: dict) -> dict[str, float]:
     """Scalar metrics of a run; for a pipeline run, those of every step run (prefixed by step)."""
     out = {m["key"]: m["value"] for m in run.get("metrics") or [] if m.get("step") is None}
+    if run["stage"] != "pipeline":
+        out.update(_result_metrics(run))
     if run["stage"] == "pipeline":
         for name, s in ((run.get("params") or {}).get("steps") or {}).items():
             if s.get("run_id"):
@@ -169,7 +171,9 @@ def _plant_metrics(ref: str) -> tuple[dict, dict]:
 
 
 def compare_runs(store, a: str, b: str) -> dict:
-    """Metrics of two runs (or two plant versions, given as plant:NAME@vN) side by side."""
+    """Metrics of two runs (or two plant versions, given as plant:NAME@vN) side by side, each with the
+    unit its name carries (``phevcal.report.compare.unit_of``)."""
+    from phevcal.report.compare import unit_of
     def load(x):
         if str(x).startswith("plant:"):
             return _plant_metrics(str(x)[6:])
@@ -182,5 +186,5 @@ def compare_runs(store, a: str, b: str) -> dict:
         va, vb = ma.get(k), mb.get(k)
         diff = None if va is None or vb is None else vb - va
         rel = None if diff is None or not va else 100.0 * diff / abs(va)
-        rows.append({"metric": k, "a": va, "b": vb, "diff": diff, "diff_pct": rel})
+        rows.append({"metric": k, "unit": unit_of(k), "a": va, "b": vb, "diff": diff, "diff_pct": rel})
     return {"a": ia, "b": ib, "metrics": rows}

@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -51,3 +52,17 @@ def test_report_renders_every_figure_in_chromium(tmp_path):
     img = np.asarray(mpimg.imread(str(shot)))[..., :3]
     assert img.shape[0] >= 3000 and img.std() > 0.05        # a page with content, not a blank one
     shutil.copy(shot, tmp_path / "report" / "screenshot.png")
+
+
+def test_compare_report_renders_in_chromium(tmp_path):
+    from phevcal.report.compare import build_compare_report
+    cmp = {"a": {"stage": "pipeline", "id": 3, "pipeline": "demo"}, "b": {"stage": "pipeline", "id": 9, "pipeline": "demo"},
+           "metrics": [{"metric": f"evaluate.{s}/wltc corrected_fuel_l_per_100km", "a": 6.0 + i, "b": 5.8 + i,
+                        "diff": -0.2, "diff_pct": -20 / (6.0 + i)} for i, s in enumerate(("dp", "a-ecms", "rb"))]}
+    info = build_compare_report(cmp, tmp_path / "cmp")
+    dom = _chromium(["--dump-dom", "--virtual-time-budget=5000", Path(info["html"]).resolve().as_uri()],
+                    tmp_path).stdout
+    m = re.search(r'id="render-check"[^>]*', dom)
+    assert m, dom[-2000:]
+    assert re.search(r'data-total="1"', m.group(0)) and re.search(r'data-ok="1"', m.group(0))
+    assert "L/100 km" in dom and "-3.333" in dom

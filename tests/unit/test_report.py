@@ -143,3 +143,46 @@ def test_report_of_an_unfinished_pipeline_run_shows_what_finished(example, tmp_p
     assert out["run_status"] == "killed" and by["dataset"]["filled"]
     assert "killed before it finished" in by["comparison"]["missing"]
     assert "did not finish: its process was killed" in Path(out["html"]).read_text()
+
+
+def _eval_run(st, root, name, dp_fuel):
+    rp = root / f"{name}.json"
+    rp.write_text(json.dumps({"results": [
+        {"strategy": "dp", "cycle": "wltc", "seed": None, "corrected_fuel_l_per_100km": dp_fuel, "final_soc_frac": 0.34,
+         "fuel_l": 1.2},
+        {"strategy": "rb", "cycle": "wltc", "seed": None, "corrected_fuel_l_per_100km": 6.0, "final_soc_frac": 0.33,
+         "fuel_l": 1.5}]}))
+    return st.record_run("pipeline:evaluate", params={"pipeline": "cmp", "step": "evaluate", "result_path": str(rp)},
+                         metrics={"train_wall_s": 12.0 if dp_fuel > 4.8 else 9.0})
+
+
+def test_compare_report_puts_two_runs_side_by_side_with_units(tmp_path, monkeypatch):
+    from phevcal.report.compare import unit_of
+    from phevcal.tracking import Store
+    monkeypatch.setenv("PHEVCAL_HOME", str(tmp_path))
+    monkeypatch.setenv("PHEVCAL_DB", str(tmp_path / "phevcal.db"))
+    st = Store(tmp_path / "phevcal.db")
+    a, b = _eval_run(st, tmp_path, "a", 5.0), _eval_run(st, tmp_path, "b", 4.5)
+    r = CliRunner().invoke(app, ["report", "--compare", f"{a},{b}", "--out", str(tmp_path / "cmp"), "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    rows = {m["metric"]: m for m in doc["metrics"]}
+    dp = rows["dp/wltc corrected_fuel_l_per_100km"]
+    assert (dp["unit"], dp["a"], dp["b"]) == ("L/100 km", 5.0, 4.5)
+    assert dp["diff"] == pytest.approx(-0.5) and dp["diff_pct"] == pytest.approx(-10.0)
+    assert rows["rb/wltc corrected_fuel_l_per_100km"]["diff"] == 0
+    assert rows["dp/wltc final_soc_frac"]["unit"] == "-" and rows["train_wall_s"]["unit"] == "s"
+    html = Path(doc["html"]).read_text()
+    assert not re.search(r"""(src|href)\s*=\s*['"]?(https?:)?//""", html)
+    assert "<td>dp/wltc corrected_fuel_l_per_100km</td><td>L/100 km</td><td>5.000</td><td>4.500</td>" \
+           "<td>-0.500</td><td>-10.000</td>" in html
+    assert html.count("data:image/png;base64,") == len(doc["figures"]) == 1
+    assert _png_std(Path(doc["figures"][0]).read_bytes()) > 0.02
+    assert st.list_runs(stage="report")[0]["id"] == doc["run_id"]
+    r = CliRunner().invoke(app, ["report", "--compare", f"{a}", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "two run ids" in r.stderr
+    # units carried by the names of the metrics the stages record
+    assert unit_of("fit-residual.coolant/lstm/free_run mae [degC]") == "degC"
+    assert unit_of("diagnose.fuel/wltc_cold/after/lstm/mae") == "g/s"
+    assert unit_of("final_return[seed=0]") == "- (episode return)"
+    assert unit_of("engine_starts") == "count" and unit_of("something") == ""
