@@ -108,3 +108,69 @@ def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=No
         core.BOUNDS.clear()
         core.BOUNDS.update(saved)
     return res
+
+
+SENSOR_PATH = "engine.thermal.coolant_sensor_tau_s"
+
+
+def _lag(sim, tau, dt_s):
+    """The simulated coolant (T, B) through a first-order sensor of time constant tau (s)."""
+    if tau <= 0:
+        return sim
+    a = 1.0 - np.exp(-dt_s / tau)
+    out = np.empty_like(sim)
+    s = sim[0].copy()
+    for k in range(sim.shape[0]):
+        s = s + a * (sim[k] - s)
+        out[k] = s
+    return out
+
+
+def calibrate_sensor(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=None) -> dict:
+    """The coolant sensor's time constant (``engine.thermal.coolant_sensor_tau_s``), fitted after
+    the thermal group with its parameters held: the coolant is simulated once with ``vehicle``'s
+    (calibrated) thermal parameters and only the first-order sensor lag is fitted to the logged
+    coolant temperature.
+
+    Why after, not jointly: fitted together on the NEDC training tests, the lag trades off against
+    the thermal mass (heat the model lacks early in a cold start looks like a slower sensor); on
+    the sample data the joint fit gave tau ~20 s (true 8 s) and a worse held-out coolant error than
+    the thermal fit alone. Measured and documented in phevcal/residual/README.md.
+    """
+    say = progress or (lambda m: None)
+    need = ("coolant_temp_c", "eng_torque_nm", "eng_speed_rpm")
+    if any(c not in frames[t] or frames[t][c].isna().all() for t in train for c in need):
+        return {"skipped": {"group": "coolant_sensor", "reason": "coolant_temp_c / eng_torque_nm missing"}}
+    say(f"calibrating the coolant sensor lag on {len(train)} training tests")
+    th = vehicle.engine.thermal
+    theta = [float(getattr(th, p.split(".")[-1])) for p in PATHS]
+    sims = {}
+    for key, ids in (("train", train), ("held", held)):
+        if ids:
+            b = _batch(_inputs(vehicle, ds, ids, frames, dt_s))
+            sims[key] = (simulate(vehicle, theta, b, dt_s), b)
+
+    def fun(p, data):
+        sim, (arr, _, valid, _) = data
+        return (_lag(sim, float(p[0]), dt_s) - arr["meas"])[valid]
+
+    import phevcal.calibrate.core as core
+    saved = dict(core.BOUNDS)
+    core.BOUNDS[SENSOR_PATH] = (0.0, 119.0)
+    try:
+        tau0 = float(getattr(th, "coolant_sensor_tau_s", 0.0)) or 5.0  # a start inside the range (0 = no lag)
+        res = _fit_group("coolant_sensor", [SENSOR_PATH], fun, [tau0], sims["train"], sims.get("held"), "degC",
+                         tol=1e-6)
+    finally:
+        core.BOUNDS.clear()
+        core.BOUNDS.update(saved)
+    rec = res["parameters"][SENSOR_PATH]
+    rec["nominal"] = float(getattr(th, "coolant_sensor_tau_s", 0.0))
+    # error before = the model without a sensor lag (the nominal 0 s), after = with the fitted lag
+    res["error_before"] = {k: _err(fun([rec["nominal"]], sims[k2])) if k2 in sims else None
+                           for k, k2 in (("train", "train"), ("held_out", "held"))}
+    return res
+
+
+def _err(r):
+    return {"rmse": float(np.sqrt(np.mean(r ** 2))), "mae": float(np.mean(np.abs(r))), "n": int(r.size)}

@@ -40,7 +40,7 @@ def command(
 ):
     """Fit the physics parameters to a dataset."""
     from phevcal.calibrate import GROUPS, apply_calibration, calibrate
-    from phevcal.calibrate.thermal import calibrate_thermal
+    from phevcal.calibrate.thermal import calibrate_sensor, calibrate_thermal
     from phevcal.errors import PhevcalError
     from phevcal.ingest.dataset import load_dataset
     from phevcal.plant import save_plant
@@ -71,6 +71,14 @@ def command(
         else:
             cal["groups"].append(th)
             cal["parameters"].update(th["parameters"])
+            # the coolant sensor lag, with the thermal parameters just fitted held
+            veh_th = VehicleParams.from_dict(apply_calibration(vdict, cal))
+            sen = calibrate_sensor(veh_th, ds, train, held, frames, dt_s=dt_s, progress=log)
+            if sen.get("skipped"):
+                cal["skipped"].append(sen["skipped"])
+            else:
+                cal["groups"].append(sen)
+                cal["parameters"].update(sen["parameters"])
     if not cal["groups"]:
         why = "; ".join(f"{x['group']}: {x['reason']}" for x in cal["skipped"])
         raise PhevcalError(f"no parameter group is identifiable from these logs ({why})", file=ds.path,

@@ -7,6 +7,8 @@ Q_exh = exhaust_heat_frac * waste heat (the share leaving with the exhaust); Q_r
 ``thermostat_full_c``; Q_conv = UA_conv (T_c - T_amb) (block and hood); Q_cab = cabin heater demand
 (grows as the ambient falls below the set point) times a valve that opens as the coolant warms.
 Oil: C_oil dT_oil/dt = UA_oc (T_c - T_oil) + frac_fric * waste - UA_oa (T_oil - T_amb).
+Coolant sensor: the logged coolant temperature is the coolant seen through a first-order sensor
+lag ``coolant_sensor_tau_s`` (0 = no lag), :func:`sensor_step`.
 All kW, degC; ``th`` = ``veh.engine.thermal``.
 """
 
@@ -87,3 +89,17 @@ def intake_temp_c(th, coolant_temp_c, ambient_temp_c):
 
 def egr_temp_c(th, exhaust_temp_c, coolant_temp_c):
     return exhaust_temp_c - th.egr_cooler_effectiveness * (exhaust_temp_c - coolant_temp_c)
+
+
+def sensor_step(th, sensed_c, coolant_temp_c, dt_s):
+    """One step of the coolant sensor's first-order lag (exact for a coolant held over the step).
+
+    ``sensed_c``: the reading at the step's start; returns the reading at its end. With
+    ``coolant_sensor_tau_s == 0`` (or a parameter set predating it) the reading is the coolant itself.
+    """
+    tau = float(getattr(th, "coolant_sensor_tau_s", 0.0) or 0.0)
+    t = np.asarray(coolant_temp_c, float)
+    if tau <= 0.0:
+        return t.copy() if t.ndim else float(t)
+    a = 1.0 - np.exp(-float(dt_s) / tau)
+    return np.asarray(sensed_c, float) + a * (t - np.asarray(sensed_c, float))

@@ -10,7 +10,13 @@ steppers take arrays of shape (B,).
 
 Feature names of a residual model are names of the plant's output channels, with one alias:
 ``coolant_dynamic_c`` is the physics coolant temperature T^cd; ``coolant_temp_c`` seen by the
-fuel model is the corrected coolant temperature.
+fuel model is the corrected coolant temperature; ``coolant_model_c`` is the physics coolant state
+(= T^cd without a sensor lag; also in the output of a plant with residual models).
+
+Coolant sensor: when the physics has a coolant sensor lag (``engine.thermal.coolant_sensor_tau_s``
+> 0, fitted by ``phevcal calibrate``), the plant also outputs ``coolant_sensor_c`` (the physics
+coolant as the sensor reads it), and T^cd -- what the coolant residual corrects, as in
+``phevcal.residual.replay`` -- is that reading. The physics state itself is unchanged.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import numpy as np
 from phevcal.errors import PhevcalError
 
 COOLANT_DYNAMIC = "coolant_dynamic_c"
+COOLANT_MODEL = "coolant_model_c"
 
 
 class HybridPlant:
@@ -33,6 +40,10 @@ class HybridPlant:
         self.batch = batch
         self.B = 1 if batch is None else int(batch)
         self._steppers = {t: m.stepper(self.B) for t, m in self.residuals.items()}
+        veh = getattr(physics, "veh", None)
+        self._th = veh.engine.thermal if veh is not None else None
+        self._sensor = bool(self._th is not None and getattr(self._th, "coolant_sensor_tau_s", 0.0) > 0)
+        self._sensed = None
         self.name = self.info.get("manifest", {}).get("name")
         self.version = self.info.get("manifest", {}).get("version")
 
@@ -51,7 +62,11 @@ class HybridPlant:
     def reset(self, **kwargs):
         for s in self._steppers.values():
             s.reset()
-        return self.physics.reset(**kwargs)
+        st = self.physics.reset(**kwargs)
+        if self._sensor:
+            t0 = np.asarray(st.coolant_temp_c, float).reshape(-1).copy()
+            self._sensed = t0 if self.batch is not None else t0[:1]
+        return st
 
     def _check_features(self, out: dict):
         for t, m in self.residuals.items():
@@ -69,13 +84,21 @@ class HybridPlant:
 
     def step(self, speed_mps, accel_mps2, p_bat_req_kw, mode_req=None) -> dict:
         out = self.physics.step(speed_mps, accel_mps2, p_bat_req_kw, mode_req)
+        if self._sensor:
+            from phevcal.physics.thermal import sensor_step
+            out = dict(out)
+            tc = np.asarray(out["coolant_temp_c"], float).reshape(-1)
+            self._sensed = sensor_step(self._th, self._sensed if self._sensed is not None else tc, tc,
+                                       self.physics.dt_s)
+            out["coolant_sensor_c"] = float(self._sensed[0]) if self.batch is None else self._sensed.copy()
         if not self.residuals:
             return out
         out = dict(out)
+        out[COOLANT_MODEL] = out["coolant_temp_c"]  # the physics coolant state (replay's name for it)
         if not getattr(self, "_checked", False):
             self._check_features(out)
         scalar = self.batch is None
-        t_dyn = out["coolant_temp_c"]
+        t_dyn = out["coolant_sensor_c"] if self._sensor else out["coolant_temp_c"]
         t_cor = t_dyn
         if "coolant" in self._steppers:
             m = self.residuals["coolant"]

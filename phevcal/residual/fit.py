@@ -47,8 +47,11 @@ DEFAULT_HYPER = {
     "mlp": dict(hidden_layer_sizes=(64, 32), alpha=1e-4, max_epochs=80, patience=8),
     # streaming (stateful) recurrent nets: one recurrent step per plant step (see estimators.py);
     # the windowed form of Eq. (15) is stream=False (M recurrent steps per plant step)
-    "rnn": dict(hidden_size=32, learning_rate=3e-3, max_epochs=30, patience=6, stream=True, tbptt_steps=64),
-    "lstm": dict(hidden_size=32, learning_rate=3e-3, max_epochs=30, patience=6, stream=True, tbptt_steps=64),
+    # (tbptt 128 steps, up to 150 epochs, patience 20: chosen on the free-running validation MAE of the
+    # sample's coolant model -- with 5 training tests an epoch is only ~10 updates and the free-running
+    # validation error is noisy, so the old 30 epochs / patience 6 stopped long before convergence)
+    "rnn": dict(hidden_size=32, learning_rate=3e-3, max_epochs=150, patience=20, stream=True, tbptt_steps=128),
+    "lstm": dict(hidden_size=32, learning_rate=3e-3, max_epochs=150, patience=20, stream=True, tbptt_steps=128),
 }
 HISTORY = ("auto", "on", "off")
 

@@ -10,7 +10,9 @@ plant are evaluated with the effect-state dict of docs/CONTRACTS.md and added wh
 says (fuel while running, coolant heat).
 
 The output columns are named as the plant names its output channels, with the physics coolant
-temperature as ``coolant_dynamic_c`` (the residual target is measured minus this).
+temperature as the coolant sensor reads it (``engine.thermal.coolant_sensor_tau_s``, 0 = the coolant
+itself) as ``coolant_dynamic_c`` (the residual target is measured minus this) and the coolant state
+itself as ``coolant_model_c``; ``q_net_kw`` is the net heat flow into the coolant (as the plant).
 """
 
 from __future__ import annotations
@@ -63,7 +65,9 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
     cols = {k: np.zeros(n) for k in ("intake_press_kpa", "exhaust_press_kpa", "throttle_air_gps", "egr_flow_gps",
                                      "cyl_air_gps", "egr_valve_frac", "throttle_deg", "lambda_ratio",
                                      "vol_eff_frac", "fuel_d_gps", "intake_temp_c", "exhaust_temp_c",
-                                     "egr_temp_c", "oil_temp_c", "coolant_dynamic_c", "fuel_effect_gps")}
+                                     "egr_temp_c", "oil_temp_c", "coolant_dynamic_c", "fuel_effect_gps",
+                                     "coolant_model_c", "q_net_kw")}
+    sensed = t_c
     t_start = t_stop = -1e9
     was_on = False
     for k in range(n):
@@ -119,8 +123,11 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
         cols["exhaust_temp_c"][k] = t_exh
         t_c += dt_s * float(q["q_net_kw"]) / th_mod.heat_capacity_kj_per_k(th)
         t_oil += dt_s * doil
+        sensed = float(th_mod.sensor_step(th, sensed, t_c, dt_s))
         cols["oil_temp_c"][k] = t_oil
-        cols["coolant_dynamic_c"][k] = t_c
+        cols["q_net_kw"][k] = float(q["q_net_kw"])
+        cols["coolant_model_c"][k] = t_c
+        cols["coolant_dynamic_c"][k] = sensed
     out = pd.DataFrame(cols)
     out["eng_speed_rpm"] = spd
     out["eng_torque_nm"] = tq

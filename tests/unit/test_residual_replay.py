@@ -56,8 +56,61 @@ def test_replay_matches_plant_with_a_declared_effect():
                               ("oil_temp_c", "oil_temp_c", 1e-6), ("exhaust_temp_c", "exhaust_temp_c", 1e-6),
                               ("egr_temp_c", "egr_temp_c", 1e-6), ("intake_temp_c", "intake_temp_c", 1e-6),
                               ("throttle_deg", "throttle_deg", 1e-6), ("cyl_air_gps", "cyl_air_gps", 1e-6),
-                              ("egr_flow_gps", "egr_flow_gps", 1e-6), ("intake_press_kpa", "intake_press_kpa", 1e-6)]:
+                              ("egr_flow_gps", "egr_flow_gps", 1e-6), ("intake_press_kpa", "intake_press_kpa", 1e-6),
+                              ("q_net_kw", "q_net_kw", 1e-6), ("coolant_model_c", "coolant_temp_c", 1e-6)]:
         np.testing.assert_allclose(r[ours].to_numpy(), log[theirs].to_numpy(), rtol=tol, atol=tol, err_msg=ours)
     # the effect is really in there: without it the fuel differs after starts
     r0 = replay(veh, frame, start={"coolant_temp_c": 22.0, "oil_temp_c": 22.0, "ambient_temp_c": 20.0})
     assert np.max(np.abs(r0["fuel_a_gps"] - log["fuel_rate_gps"])) > 0.1
+
+
+def test_coolant_sensor_lag_in_replay_hybrid_plant_and_calibration(tmp_path, monkeypatch):
+    """With a coolant sensor lag the replay's T^cd is the lagged coolant, equal to the hybrid plant's
+    coolant_sensor_c; calibrate_sensor recovers the lag of a log that has one."""
+    from phevcal.calibrate.thermal import calibrate_sensor
+    from phevcal.plant import load_plant, save_plant
+    from phevcal.residual.replay import replay
+    from phevcal.vehicles import load_vehicle
+
+    monkeypatch.setenv("PHEVCAL_HOME", str(tmp_path / "art"))
+    veh = load_vehicle("paper_phev").with_updates({"engine.thermal.coolant_sensor_tau_s": 8.0})
+    plant = load_plant(save_plant("lagged", veh)["path"])
+    log = _drive(veh, [], n=400)  # the physics plant itself: the true coolant
+    frame = log[["time_s", "veh_speed_mps", "eng_speed_rpm", "eng_torque_nm", "ambient_temp_c"]].copy()
+    frame.loc[~log["eng_on"].to_numpy(bool), "eng_speed_rpm"] = 0.0
+    start = {"coolant_temp_c": 22.0, "oil_temp_c": 22.0, "ambient_temp_c": 20.0}
+    r = replay(veh, frame, start=start)
+    np.testing.assert_allclose(r["coolant_model_c"], log["coolant_temp_c"], atol=1e-6)
+    lag_gap = r["coolant_model_c"] - r["coolant_dynamic_c"]
+    assert lag_gap.max() > 0.3  # warming up: the sensor reads low
+    # the hybrid plant (physics only) reports the same sensor reading, driven by the same commands
+    from phevcal.control.rule_based import RuleBasedController
+    from phevcal.cycles import load_cycle
+    from phevcal.physics import road_load
+    plant.reset(soc_frac=0.30, coolant_temp_c=22.0, ambient_temp_c=20.0, oil_temp_c=22.0)
+    rb = RuleBasedController(veh, dt_s=1.0)
+    rb.reset()
+    v = load_cycle("wltc").speed_mps[200:600]
+    a = np.gradient(v)
+    out, sens = {}, []
+    for k in range(400):
+        dem = road_load.wheel_demand(veh, v[k], a[k])
+        obs = {"veh_speed_mps": v[k], "accel_mps2": a[k], "demand_power_kw": float(dem["power_kw"]),
+               "soc_frac": float(out.get("soc_frac", 0.30)), "eng_on": float(out.get("eng_on", 0.0)),
+               "coolant_temp_c": float(out.get("coolant_temp_c", 22.0)), "dt_s": 1.0}
+        out = plant.step(v[k], a[k], *rb.act(obs))
+        sens.append(out["coolant_sensor_c"])
+    np.testing.assert_allclose(sens, r["coolant_dynamic_c"], atol=1e-6)
+
+    # calibration: a log whose coolant is read through a 8 s sensor; the model (no lag) is fitted
+    class _DS:
+        def test(self, tid):
+            return {"start": start}
+
+    logged = frame.copy()
+    logged["coolant_temp_c"] = r["coolant_dynamic_c"].to_numpy()
+    nolag = load_vehicle("paper_phev")
+    res = calibrate_sensor(nolag, _DS(), ["a"], [], {"a": logged})
+    rec = res["parameters"]["engine.thermal.coolant_sensor_tau_s"]
+    assert abs(rec["value"] - 8.0) < 0.3 and rec["std_err"] < 0.3
+    assert res["error_after"]["train"]["rmse"] < 0.2 * res["error_before"]["train"]["rmse"]
