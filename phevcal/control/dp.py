@@ -107,6 +107,89 @@ def _backward_numpy(fuel, pf, feas, sd_tab, s0, ds, dt, vT):
     return v
 
 
+@numba.njit(cache=True, fastmath=True)
+def _backward_numba_onoff(fuel, pf, feas, eng_on, sd_tab, s0, ds, dt, vT, start_g):
+    """Two-state DP (SOC x engine on/off of the previous step): a candidate that runs the engine costs
+    ``start_g`` more from the engine-off state. Same loop order and interpolation as _backward_numba;
+    v[t, e, i] is the cost to go from SOC grid point i with the engine in state e before step t."""
+    t_n, k_n = fuel.shape
+    n = vT.shape[0]
+    m = sd_tab.shape[1]
+    sd_t = np.ascontiguousarray(sd_tab.T)
+    v = np.empty((t_n + 1, 2, n))
+    v[t_n, 0, :] = vT
+    v[t_n, 1, :] = vT
+    best0 = np.empty(n)
+    best1 = np.empty(n)
+    scale = dt / ds
+    for t in range(t_n - 1, -1, -1):
+        best0[:] = _BIG
+        best1[:] = _BIG
+        for k in range(k_n):
+            if not feas[t, k]:
+                continue
+            on = eng_on[t, k]
+            nxt = v[t + 1, 1] if on else v[t + 1, 0]
+            extra0 = start_g if on else 0.0
+            x = pf[t, k]
+            j = int(x)
+            if j >= m - 1:
+                j = m - 2
+            w = x - j
+            f = fuel[t, k] * dt
+            r0 = sd_t[j]
+            r1 = sd_t[j + 1]
+            for i in range(n):
+                xi = i + (r0[i] * (1.0 - w) + r1[i] * w) * scale
+                out = (xi < -1e-9) | (xi > n - 1 + 1e-9)
+                xc = min(max(xi, 0.0), n - 1.0)
+                j0 = min(int(xc), n - 2)
+                ww = xc - j0
+                c = f + nxt[j0] * (1.0 - ww) + nxt[j0 + 1] * ww + (_BIG if out else 0.0)
+                best1[i] = min(best1[i], c)
+                best0[i] = min(best0[i], c + extra0)
+        v[t, 0, :] = best0
+        v[t, 1, :] = best1
+    return v
+
+
+@numba.njit(cache=True)
+def _policy_numba_onoff(fuel_t, pf_t, feas_t, on_t, sd_tab, s0, ds, dt, nxt0, nxt1, soc, was_on, start_g):
+    k_n = fuel_t.shape[0]
+    n = nxt0.shape[0]
+    m = sd_tab.shape[1]
+    x = (soc - s0) / ds
+    if x < 0.0:
+        x = 0.0
+    if x > n - 1:
+        x = n - 1.0
+    i0 = int(x)
+    if i0 >= n - 1:
+        i0 = n - 2
+    wi = x - i0
+    best = _BIG
+    best_k = -1
+    for k in range(k_n):
+        if not feas_t[k]:
+            continue
+        xp = pf_t[k]
+        j = int(xp)
+        if j >= m - 1:
+            j = m - 2
+        w = xp - j
+        sd0 = sd_tab[i0, j] * (1.0 - w) + sd_tab[i0, j + 1] * w
+        sd1 = sd_tab[i0 + 1, j] * (1.0 - w) + sd_tab[i0 + 1, j + 1] * w
+        sd = sd0 * (1.0 - wi) + sd1 * wi
+        on = on_t[k]
+        c = fuel_t[k] * dt + _interp_row(nxt1 if on else nxt0, s0, ds, n, soc + sd * dt)
+        if on and not was_on:
+            c += start_g
+        if c < best:
+            best = c
+            best_k = k
+    return best_k, best
+
+
 @numba.njit(cache=True)
 def _policy_numba(fuel_t, pf_t, feas_t, sd_tab, s0, ds, dt, nxt, soc):
     k_n = fuel_t.shape[0]
@@ -158,6 +241,7 @@ class DPSolution:
     dt_s: float
     soc_target_frac: float
     wall_s: float = 0.0
+    start_cost_g: float | None = None   # None: SOC-only DP; else value_g is (T+1, 2, N) over (engine off, on)
 
     @property
     def n_steps(self) -> int:
@@ -166,14 +250,21 @@ class DPSolution:
     def fuel_from(self, soc_frac: float) -> float:
         """Optimal quasi-static fuel (g) from ``soc_frac`` at t=0 (terminal penalty included)."""
         s0, ds = self.soc_grid[0], self.soc_grid[1] - self.soc_grid[0]
-        return float(_interp_row(self.value_g[0], s0, ds, self.soc_grid.size, float(soc_frac)))
+        v0 = self.value_g[0] if self.start_cost_g is None else self.value_g[0, 0]   # engine off at key-on
+        return float(_interp_row(v0, s0, ds, self.soc_grid.size, float(soc_frac)))
 
-    def decide(self, t: int, soc_frac: float) -> int:
-        """Index of the best candidate at step ``t`` from the actual SOC (closed-loop policy)."""
+    def decide(self, t: int, soc_frac: float, eng_on: bool = False) -> int:
+        """Index of the best candidate at step ``t`` from the actual SOC (and, for the two-state DP, the
+        engine state of the previous step): closed-loop policy."""
         s0, ds = self.soc_grid[0], self.soc_grid[1] - self.soc_grid[0]
         t = min(int(t), self.n_steps - 1)
-        k, _ = _policy_numba(self.fuel_gps[t], self.pf[t], self.feasible[t], self.sd_tab, s0, ds,
-                             self.dt_s, self.value_g[t + 1], float(soc_frac))
+        if self.start_cost_g is None:
+            k, _ = _policy_numba(self.fuel_gps[t], self.pf[t], self.feasible[t], self.sd_tab, s0, ds,
+                                 self.dt_s, self.value_g[t + 1], float(soc_frac))
+        else:
+            k, _ = _policy_numba_onoff(self.fuel_gps[t], self.pf[t], self.feasible[t], self.mode[t] != 0,
+                                       self.sd_tab, s0, ds, self.dt_s, self.value_g[t + 1, 0], self.value_g[t + 1, 1],
+                                       float(soc_frac), bool(eng_on), float(self.start_cost_g))
         if k < 0:  # nothing feasible: least battery (most engine) candidate
             k = int(np.argmin(np.where(self.feasible[t], self.p_bat_kw[t], self.p_bat_kw[t] + 1e9)))
         return int(k)
@@ -181,10 +272,13 @@ class DPSolution:
     def rollout_quasi_static(self, soc0_frac: float):
         """Replay the policy on the quasi-static model itself (DP's own representation)."""
         s = float(soc0_frac)
-        socs, fuel = [], 0.0
-        s0, ds = self.soc_grid[0], self.soc_grid[1] - self.soc_grid[0]
+        socs, fuel, on = [], 0.0, False
+        self.starts_quasi_static = 0
         for t in range(self.n_steps):
-            k = self.decide(t, s)
+            k = self.decide(t, s, on)
+            now = bool(self.mode[t, k] != 0)
+            self.starts_quasi_static += int(now and not on)
+            on = now
             fuel += self.fuel_gps[t, k] * self.dt_s
             s += self._sd(s, self.pf[t, k]) * self.dt_s
             socs.append(s)
@@ -221,6 +315,15 @@ def _compact_index(pb, fuel, feas):
     return out
 
 
+def start_cost_g(veh) -> float:
+    """Fuel-equivalent of one engine start from the vehicle's data: the electric start energy
+    (``engine.start_energy_kj``, what the plant draws from the battery per start) at the engine's peak
+    efficiency, i.e. priced like the SOC correction: E / (eta_ref * LHV)."""
+    from phevcal.units import GASOLINE_LHV_JPG
+    e_kj = float(V._get(veh, "engine.start_energy_kj", default=0.0))
+    return e_kj * 1e3 / (V.eta_ref(veh) * GASOLINE_LHV_JPG)
+
+
 def default_soc_dot(veh):
     from phevcal.physics import battery
 
@@ -249,8 +352,14 @@ def prepare(veh, speed_mps, accel_mps2, *, soc_nominal_frac: float, p_bat_grid_k
 def solve(veh, speed_mps, accel_mps2, *, dt_s: float = 1.0, soc0_frac: float = 0.34,
           soc_target_frac: float | None = None, soc_step_frac: float = 0.001, n_controls: int = 161,
           n_power_table: int = 401, soc_bounds=None, penalty_g_per_frac: float = 1e5, candidates=None,
-          soc_dot=None, kernel: str = "numba", prepared=None, compact: bool = True) -> DPSolution:
-    """Solve the DP for one known trace (per-step speed and acceleration)."""
+          soc_dot=None, kernel: str = "numba", prepared=None, compact: bool = True,
+          start_cost_g: float | None = None) -> DPSolution:
+    """Solve the DP for one known trace (per-step speed and acceleration).
+
+    ``start_cost_g``: None (default) -- SOC the only state, as described in the module docstring. A
+    number -- the state is (SOC, engine on/off of the previous step) and every engine start costs that
+    many grams of fuel in the objective (the quasi-static map has no start cost; the full plant does:
+    start energy, dynamic fuel); the fuel the solution reports stays the map fuel, without the charge."""
     import time
 
     lo, hi = soc_bounds if soc_bounds is not None else V.soc_limits(veh)
@@ -280,12 +389,20 @@ def solve(veh, speed_mps, accel_mps2, *, dt_s: float = 1.0, soc0_frac: float = 0
         feas_c = np.ascontiguousarray(feas[rows, kidx] & (keep >= 0))
         fuel_c = np.ascontiguousarray(fuel[rows, kidx])
         pf_c = np.ascontiguousarray(pf[rows, kidx])
+        on_c = np.ascontiguousarray(prep["mode"][rows, kidx] != 0)
     else:
         feas_c, fuel_c, pf_c = feas, fuel, pf
+        on_c = np.ascontiguousarray(prep["mode"] != 0)
     vT = penalty_g_per_frac * np.maximum(0.0, tgt - soc_grid)
     t0 = time.perf_counter()
-    fn = _backward_numba if kernel == "numba" else _backward_numpy
-    val = fn(fuel_c, pf_c, feas_c, sd_tab, float(lo), float(soc_step_frac), float(dt_s), vT)
+    if start_cost_g is not None:
+        if start_cost_g < 0:
+            raise ValueError(f"start cost {start_cost_g} g must be >= 0")
+        val = _backward_numba_onoff(fuel_c, pf_c, feas_c, on_c, sd_tab, float(lo), float(soc_step_frac), float(dt_s),
+                                    vT, float(start_cost_g))
+    else:
+        fn = _backward_numba if kernel == "numba" else _backward_numpy
+        val = fn(fuel_c, pf_c, feas_c, sd_tab, float(lo), float(soc_step_frac), float(dt_s), vT)
     wall = time.perf_counter() - t0
     return DPSolution(val, soc_grid, prep["p_req_kw"], fuel, pb, prep["mode"], feas, pf, sd_tab, float(dt_s),
-                      float(tgt), wall)
+                      float(tgt), wall, None if start_cost_g is None else float(start_cost_g))

@@ -50,7 +50,8 @@ class DPController:
     def act(self, obs):
         t = int(obs["t_index"])
         soc = float(np.asarray(obs["soc_frac"]).reshape(-1)[0])
-        k = self.sol.decide(t, soc)
+        on = bool(np.asarray(obs.get("eng_on", False)).reshape(-1)[0])   # previous step's engine state
+        k = self.sol.decide(t, soc, on)
         self.last = {"index": k}
         return float(self.sol.p_req_kw[k]), int(self.sol.mode[t, k])
 
