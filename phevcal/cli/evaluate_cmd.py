@@ -63,6 +63,10 @@ def command(
     aecms: str = typer.Option(None, "--aecms", help="lambda0,Kp,Ki for A-ECMS (default: tuned on --train-cycle)."),
     train_cycle: str = typer.Option("nedc", "--train-cycle", help="Cycle A-ECMS is tuned on."),
     dp_soc_step: float = typer.Option(0.001, "--dp-soc-step", help="DP SOC grid step (fraction)."),
+    dp_start_cost: str = typer.Option(None, "--dp-start-cost-g", help="DP with an engine on/off state: grams of fuel "
+                                                                       "charged per engine start, or 'auto' (the "
+                                                                       "vehicle's start energy at eta_ref). Default: "
+                                                                       "SOC-only DP, no start cost."),
     traces: bool = typer.Option(False, "--traces", help="Include every run's per-step trajectories (time, speed, "
                                 "SOC, coolant, fuel rate, lambda where defined, component powers, engine speed "
                                 "and torque) in the --json output as 'trajectories'; left out by default."),
@@ -85,6 +89,19 @@ def command(
         if len(vals) != 3:
             raise PhevcalError("--aecms takes three numbers lambda0,Kp,Ki", channel="--aecms", fix="e.g. 1.1,5,0.1")
         aecms_params = dict(zip(("lam0", "kp", "ki"), vals))
+    start_g = None
+    if dp_start_cost is not None and dp_start_cost.strip().lower() != "none":
+        if dp_start_cost.strip().lower() == "auto":
+            start_g = "auto"
+        else:
+            try:
+                start_g = float(dp_start_cost)
+            except ValueError:
+                raise PhevcalError(f"'{dp_start_cost}' is not a number of grams or 'auto'", channel="--dp-start-cost-g",
+                                   fix="e.g. --dp-start-cost-g auto or --dp-start-cost-g 0.5") from None
+            if start_g < 0:
+                raise PhevcalError(f"start cost {start_g} g is negative", channel="--dp-start-cost-g",
+                                   fix="give grams >= 0, or 'auto'")
     handle = load_plant(plant)
     agents: dict = {}
     for s in ("rl-ecms", "rl"):
@@ -102,7 +119,8 @@ def command(
         coolant0_c = ambient_c
     res = evaluate(handle, cycle, strats, soc0_frac=soc0, soc_target_frac=soc_target, coolant0_c=coolant0_c,
                    ambient_c=ambient_c, agents=agents, disturbances=dists, lam_ecms=lam, aecms_params=aecms_params,
-                   train_cycle=train_cycle, dp_soc_step_frac=dp_soc_step, noise_seed=noise_seed, log=log)
+                   train_cycle=train_cycle, dp_soc_step_frac=dp_soc_step, noise_seed=noise_seed, log=log,
+                   dp_start_cost_g=start_g)
     _track(res, sys.argv)
     if not traces:
         res.pop("trajectories", None)

@@ -212,7 +212,7 @@ def run_agent(policy, handle, speed, accel, demand, *, soc0_frac, soc_target_fra
 def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=0.34, coolant0_c=90.0,
              ambient_c=25.0, dt_s=1.0, agents=None, disturbances=(), lam_ecms=None, aecms_params=None,
              train_cycle="nedc", dp_soc_step_frac=0.001, dp_controls=161, dp_soc_band_frac=None, noise_seed=0,
-             log=None):
+             log=None, dp_start_cost_g=None):
     """Run every strategy; return {"results": [...], "summary": [...], "meta": {...}, "trajectories": [...]}.
 
     ``trajectories`` holds one entry per result record, in the same order (see ``trajectory``): the
@@ -257,13 +257,15 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
             if dp_soc_band_frac is not None:   # DP's SOC grid limited to a band around the start/target SOC
                 bounds = (max(lo, min(soc0_frac, soc_target_frac) - dp_soc_band_frac),
                           min(hi, max(soc0_frac, soc_target_frac) + dp_soc_band_frac))
+            start_g = dp.start_cost_g(veh) if dp_start_cost_g == "auto" else dp_start_cost_g
             sol = dp.solve(veh, v, a, dt_s=dt_s, soc0_frac=soc0_frac, soc_target_frac=soc_target_frac,
                            soc_bounds=bounds,
                            soc_step_frac=dp_soc_step_frac, n_controls=dp_controls, candidates=handle.candidates,
-                           soc_dot=handle.soc_dot)
+                           soc_dot=handle.soc_dot, start_cost_g=start_g)
             tr = plant_run(DPController(sol))
             add(_record("dp", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc,
-                        extra={"dp_quasi_static_fuel_g": sol.fuel_from(soc0_frac), "dp_kernel_wall_s": sol.wall_s}),
+                        extra={"dp_quasi_static_fuel_g": sol.fuel_from(soc0_frac), "dp_kernel_wall_s": sol.wall_s,
+                               "dp_start_cost_g": start_g}),
                 tr)
         elif strat == "ecms":
             if lam_ecms is None:
@@ -327,7 +329,8 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
         cs = evaluate(handle, cycle_name, strategies, soc0_frac=soc_target_frac, soc_target_frac=soc_target_frac,
                       coolant0_c=coolant0_c, ambient_c=ambient_c, dt_s=dt_s, agents=agents, lam_ecms=lam_ecms,
                       aecms_params=aecms_params, train_cycle=train_cycle, dp_soc_step_frac=dp_soc_step_frac,
-                      dp_controls=dp_controls, dp_soc_band_frac=dp_soc_band_frac, log=log)
+                      dp_controls=dp_controls, dp_soc_band_frac=dp_soc_band_frac, log=log,
+                      dp_start_cost_g=dp_start_cost_g)
         cum_km = np.cumsum(v) * dt_s / 1000.0
         for r in results:
             if "_cd_index" in r:

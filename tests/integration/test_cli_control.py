@@ -136,3 +136,17 @@ def test_train_bad_algo_and_val_cycle_equal_to_training(short_csv, home):
     res = runner.invoke(app, ["train-agent", "--cycle", "nedc", "--val-cycles", "nedc", "--episodes", "1",
                               "--name", "x2"])
     assert res.exit_code == 2 and "validation cycle" in res.stderr and not (home / "agents" / "x2").exists()
+
+
+def test_evaluate_dp_with_start_cost(short_csv, home):
+    base = _json(runner.invoke(app, ["evaluate", "--cycle", short_csv, "--strategies", "dp", "--json"]))["results"][0]
+    res = _json(runner.invoke(app, ["evaluate", "--cycle", short_csv, "--strategies", "dp", "--dp-start-cost-g",
+                                    "3", "--json"]))["results"][0]
+    assert base["dp_start_cost_g"] is None and res["dp_start_cost_g"] == 3.0
+    assert res["engine_starts"] < base["engine_starts"]
+    assert abs(res["final_soc_frac"] - 0.34) < 0.005
+    auto = _json(runner.invoke(app, ["evaluate", "--cycle", short_csv, "--strategies", "dp", "--dp-start-cost-g",
+                                     "auto", "--json"]))["results"][0]
+    assert 0.1 < auto["dp_start_cost_g"] < 0.3          # 3 kJ of start energy at eta_ref 0.39
+    bad = runner.invoke(app, ["evaluate", "--cycle", short_csv, "--strategies", "dp", "--dp-start-cost-g", "lots"])
+    assert bad.exit_code == 2 and "--dp-start-cost-g" in bad.stderr
