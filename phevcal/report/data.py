@@ -167,10 +167,10 @@ def collect(store, *, pipeline_run: int | None = None, pipeline_name: str | None
         if s.get("stage") == "report":
             continue
         data.steps.append(_load_step(store, name, s.get("stage"), s.get("status"), s.get("run_id")))
-    for stage in ("sil",):
+    for stage, limit in (("sil", 20), ("train-agent", 200)):
         try:
             data.extra_runs[stage] = [store.get_run(r["id"]) for r in
-                                      store.list_runs(stage=stage, status="finished", limit=20)]
+                                      store.list_runs(stage=stage, status="finished", limit=limit)]
         except PhevcalError:
             data.extra_runs[stage] = []
     return data

@@ -69,11 +69,12 @@ def lines(series: dict[str, tuple[list, list]], *, xlabel: str, ylabel: str, tit
     return to_png(fig)
 
 
-def learning_curves(curves: dict[str, list[list[tuple[int, float]]]], *, ylabel: str, title: str,
-                    provenance: str) -> bytes:
-    """Fig. 16: mean over seeds with the min-max band, one line per algorithm/strategy."""
+def learning_fig(curves: dict[str, list[list[tuple[int, float]]]], *, ylabel: str, title: str, provenance: str):
+    """Fig. 16 as a matplotlib figure: per label, the mean over its runs (seeds) at each episode and the
+    min-max band where there is more than one run."""
     p = plt()
     fig, ax = p.subplots(figsize=(6.5, 3.8))
+    col = colours(list(curves))
     for name, runs in curves.items():
         by_ep = defaultdict(list)
         for run in runs:
@@ -83,9 +84,10 @@ def learning_curves(curves: dict[str, list[list[tuple[int, float]]]], *, ylabel:
         mean = [float(np.mean(by_ep[e])) for e in eps]
         lo = [float(np.min(by_ep[e])) for e in eps]
         hi = [float(np.max(by_ep[e])) for e in eps]
-        ax.plot(eps, mean, label=f"{name} (n={len(runs)} seed{'s' if len(runs) != 1 else ''})", lw=1.3)
+        ax.plot(eps, mean, label=f"{name} (n={len(runs)} seed{'s' if len(runs) != 1 else ''})", lw=1.3,
+                color=col[name])
         if len(runs) > 1:
-            ax.fill_between(eps, lo, hi, alpha=0.2)
+            ax.fill_between(eps, lo, hi, alpha=0.2, color=col[name])
     ax.set_xlabel("episode")
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
@@ -93,7 +95,12 @@ def learning_curves(curves: dict[str, list[list[tuple[int, float]]]], *, ylabel:
     ax.legend(fontsize=7)
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     _footer(fig, provenance)
-    return to_png(fig)
+    return fig
+
+
+def learning_curves(curves, *, ylabel: str, title: str, provenance: str) -> bytes:
+    """Fig. 16 as PNG (see ``learning_fig``)."""
+    return to_png(learning_fig(curves, ylabel=ylabel, title=title, provenance=provenance))
 
 
 def colours(labels) -> dict[str, str]:

@@ -353,35 +353,111 @@ def diagnosis_section(data: ReportData) -> Section:
 
 
 # ------------------------------------------------------------------------------ 5. Fig. 16
+ALGO_DEFAULT = "td3"        # a train-agent run without params["algo"] is the paper's TD3
+
+
 def learning_section(data: ReportData) -> Section:
+    """Fig. 16: one curve per strategy + algorithm (mean over seeds, min-max band), from the pipeline's
+    train-agent steps and every finished train-agent run in the store (``phevcal train-agent --algo``),
+    each training run counted once."""
     sec = Section("learning", "Learning curves (Fig. 16)")
     steps = [s for s in data.by_stage("train-agent") if s.ok]
-    if not steps:
-        return not_yet(sec, "train-agent", data)
-    curves: dict[str, list] = defaultdict(list)
-    prov = None
-    for st in steps:
-        prov = prov or provenance(st, data)
-        sec.source = sec.source or prov
-        for label, curve in _curves(st):
-            curves[label].append(curve)
-    if not curves:
+    runs = learning_runs(data)
+    if not runs:
+        if not steps and not data.extra_runs.get("train-agent"):
+            return not_yet(sec, "train-agent", data)
         sec.missing = "The train-agent runs recorded no per-episode returns."
         return sec
+    groups = group_learning_runs(runs)
+    st0 = steps[0] if steps else None
+    prov = provenance(st0, data) if st0 is not None else "train-agent runs of the tracking store"
+    plants = sorted({r["plant"] for r in runs if r.get("plant")})
+    if plants:
+        prov += f"; plant {', '.join(plants)}"
+    sec.source = sec.source or prov
     sec.figures.append(Figure("fig16_learning", F.learning_curves(
-        dict(curves), ylabel="episode return [-]", title="Fig. 16: episode return over training (mean, min-max over seeds)",
-        provenance=prov), "Fig. 16: return of each training episode; the band spans the seeds."))
-    rows = [[k, len(v), len(v[0]) if v else 0, float(np.mean([c[-1][1] for c in v if c]))] for k, v in curves.items()]
-    sec.html.append(table(["agent", "seeds [count]", "episodes [count]", "final return, mean over seeds [-]"], rows))
+        {lab: [r["points"] for r in g] for lab, g in groups.items()}, ylabel="episode return [-]",
+        title="Fig. 16: episode return over training (mean, min-max over seeds)", provenance=prov),
+        "Fig. 16: return of each training episode, one line per strategy and algorithm; the band spans the seeds."))
+    rows = []
+    for lab, g in groups.items():
+        finals = [r["points"][-1][1] for r in g if r["points"]]
+        rows.append([lab, g[0]["strategy"], g[0]["algo"], ", ".join(sorted({fmt(r["tau"], 2) for r in g})),
+                     len(g), ", ".join(str(r["seed"]) for r in g), max(len(r["points"]) for r in g),
+                     _pm(*_mean_sd(finals)), ", ".join(sorted({r["source"] for r in g}))])
+    sec.html.append(table(["curve", "strategy", "algorithm", "τ [-]", "seeds [count]", "seeds", "episodes [count]",
+                           "final return, mean ± sd over seeds [-]", "from"], rows))
     sec.filled = True
     return sec
 
 
-def _curves(st: StepData):
-    """(label, [(episode, return)]) from the result document or the run's stepped metrics."""
+def learning_runs(data: ReportData) -> list[dict]:
+    """Every training run with a learning curve: {strategy, algo, tau, seed, plant, path, source, points}."""
+    out: list[dict] = []
+    seen: set[str] = set()
+
+    def add(rec):
+        key = rec.get("path") or f"{rec['source']}#{len(out)}"
+        if key in seen:
+            return
+        seen.add(key)
+        out.append(rec)
+    for st in data.by_stage("train-agent"):
+        if st.ok:
+            for rec in _step_curves(st):
+                add(rec)
+    for run in data.extra_runs.get("train-agent") or []:
+        p = run.get("params") or {}
+        pts = sorted((int(m["step"]), float(m["value"])) for m in run.get("metrics") or []
+                     if m.get("key") == "return" and m.get("step") is not None and m.get("value") is not None)
+        if not pts:
+            continue
+        art = next((a for a in run.get("artifacts") or [] if a.get("kind") == "agent"), None)
+        plant = p.get("plant") if isinstance(p.get("plant"), dict) else {}
+        add({"strategy": p.get("strategy") or "rl-ecms", "algo": p.get("algo") or ALGO_DEFAULT, "tau": p.get("tau"),
+             "seed": p.get("seed"), "plant": plant.get("ref"), "path": art.get("path") if art else None,
+             "source": f"train-agent run {run['id']}", "points": pts, "episodes": p.get("episodes") or len(pts),
+             "order": run["id"]})
+    return out
+
+
+def group_learning_runs(runs: list[dict]) -> dict[str, list[dict]]:
+    """Curves grouped by strategy + algorithm; τ, the episode budget and the plant join the key (and the
+    label) where runs of the same strategy and algorithm differ in them, so that no curve averages
+    different problems; within a group the newest run of each seed counts."""
+    by_sa = defaultdict(list)
+    for r in runs:
+        by_sa[(r["strategy"], r["algo"])].append(r)
+    groups: dict[str, list[dict]] = {}
+    for (strat, algo), rs in by_sa.items():
+        vary = [k for k in ("tau", "episodes", "plant") if len({r.get(k) for r in rs}) > 1]
+        for r in sorted(rs, key=lambda x: x.get("order") or 0):       # oldest first: a rerun replaces its seed
+            lab = f"{strat} {algo.upper()}"
+            for k in vary:
+                v = r.get(k)
+                if k == "tau" and isinstance(v, (int, float)):
+                    lab += f" τ={float(v):g}"
+                elif k == "episodes":
+                    lab += f", {v} episodes"
+                else:
+                    lab += f", {k} {v}"
+            g = groups.setdefault(lab, [])
+            g[:] = [x for x in g if x.get("seed") is None or x.get("seed") != r.get("seed")] + [r]
+    for g in groups.values():
+        g.sort(key=lambda r: (r.get("seed") is None, r.get("seed") if isinstance(r.get("seed"), int) else 0))
+    return groups
+
+
+def _step_curves(st: StepData) -> list[dict]:
+    """The learning curves of a pipeline train-agent step: its agents' curves (fan-out aware), else its
+    stepped metrics (``return[seed=0]``)."""
     out = []
     res = st.result or {}
     items = res.get("fan_out") or [{"result": res}]
+    plant = None
+    for ln in st.inputs():
+        if ln.get("kind") == "plant" and ln.get("path"):
+            plant = _short_ref(ln["path"])
     for it in items:
         r = it.get("result", it)
         for ag in (r.get("agents") if isinstance(r.get("agents"), list) else [r]):
@@ -395,17 +471,23 @@ def _curves(st: StepData):
                 else:
                     pts = [(i, float(v)) for i, v in enumerate(lc)]
                 cfg = ag.get("config") or {}
-                strat = ag.get("strategy") or cfg.get("strategy") or st.name
-                tau = ag.get("tau", cfg.get("tau"))
-                lab = f"{strat} (τ={tau:g})" if isinstance(tau, (int, float)) else str(strat)
-                lab = f"{st.name}: {lab}"          # agents of different steps are different runs
-                out.append((lab, pts))
+                out.append({"strategy": ag.get("strategy") or cfg.get("strategy") or "rl-ecms",
+                            "algo": ag.get("algo") or cfg.get("algo") or ALGO_DEFAULT,
+                            "tau": ag.get("tau", cfg.get("tau")), "seed": cfg.get("seed", ag.get("seed")),
+                            "plant": plant or ((r.get("plant") or {}).get("ref") if isinstance(r.get("plant"), dict)
+                                               else None),
+                            "path": ag.get("path"), "source": f"step '{st.name}'", "points": pts,
+                            "episodes": cfg.get("episodes") or len(pts), "order": st.run_id or 0})
     if out:
         return out
     for key, pts in st.metric_series().items():
-        if "return" in key:
-            base = key.split("[")[0]
-            out.append((f"{st.name}:{base}", sorted(pts)))
+        if "return" in key and not key.startswith("eval_"):
+            label = key.split("[", 1)[1].rstrip("]") if "[" in key else ""
+            seed = label.split("seed=", 1)[1].split(",")[0] if "seed=" in label else label or None
+            strat = "rl-ecms" if "rl-ecms" in st.name else ("rl" if "rl" in st.name else st.name)
+            out.append({"strategy": strat, "algo": ALGO_DEFAULT, "tau": None, "seed": seed, "plant": plant,
+                        "path": None, "source": f"step '{st.name}'", "points": sorted(pts),
+                        "episodes": len(pts), "order": st.run_id or 0})
     return out
 
 
