@@ -64,6 +64,12 @@ def command(
     train_freq: int = typer.Option(1, "--train-freq", min=1, help="Decisions between TD3 update rounds."),
     n_steps: int = typer.Option(1, "--n-steps", min=1, max=500, help="n-step TD targets (1: the paper's one-step TD3; "
                                                                    "20 for short budgets, see control/README.md)."),
+    gamma: float = typer.Option(0.995, "--gamma", min=0.5, max=1.0, help="Discount per decision (Table 3: 0.995 per "
+                                                                      "1 s decision; 0.995**5 = 0.975 is the same "
+                                                                      "horizon at 5 s decisions)."),
+    warmup_episodes: float = typer.Option(1.0, "--warmup-episodes", min=0.0, help="Uniform-random warm-up before "
+                                                                                "learning, in episodes per env "
+                                                                                "(off-policy algorithms)."),
     buffer_size: int = typer.Option(1_000_000, "--buffer-size", min=1000, help="Replay buffer (Table 3: 1e6)."),
     checkpoint_every: int = typer.Option(10, "--checkpoint-every", min=1, help="Episodes between checkpoints."),
     n_envs: int = typer.Option(1, "--n-envs", min=1, help="Episodes run in lockstep on one batched plant (1: the "
@@ -106,7 +112,7 @@ def command(
         for s in seed_list:
             cfg = TrainConfig(strategy=strategy, algo=algo, dqn_bins=dqn_bins, cycle=cycle, episodes=episodes, tau=t, seed=s, decision_s=decision_s,
                               soc_target_frac=soc_target, soc0_spread_frac=soc0_spread, gradient_steps=gradient_steps,
-                              train_freq=train_freq, n_steps=n_steps, buffer_size=buffer_size, checkpoint_every=checkpoint_every,
+                              train_freq=train_freq, n_steps=n_steps, gamma=gamma, learning_starts_episodes=warmup_episodes, buffer_size=buffer_size, checkpoint_every=checkpoint_every,
                               n_envs=n_envs, val_cycles=val_list, cs_tol_frac=cs_tol)
             nm = name or f"{strategy}{'' if algo == 'td3' else '-' + algo}-{cyc.name}-tau{t:g}-s{s}"
             if name and (len(taus) > 1 or len(seed_list) > 1):
