@@ -117,10 +117,11 @@ def command(
         agents[s] = pols
     if cold:
         coolant0_c = ambient_c
-    res = evaluate(handle, cycle, strats, soc0_frac=soc0, soc_target_frac=soc_target, coolant0_c=coolant0_c,
-                   ambient_c=ambient_c, agents=agents, disturbances=dists, lam_ecms=lam, aecms_params=aecms_params,
-                   train_cycle=train_cycle, dp_soc_step_frac=dp_soc_step, noise_seed=noise_seed, log=log,
-                   dp_start_cost_g=start_g)
+    with _progress_bar() as bar:
+        res = evaluate(handle, cycle, strats, soc0_frac=soc0, soc_target_frac=soc_target, coolant0_c=coolant0_c,
+                       ambient_c=ambient_c, agents=agents, disturbances=dists, lam_ecms=lam,
+                       aecms_params=aecms_params, train_cycle=train_cycle, dp_soc_step_frac=dp_soc_step,
+                       noise_seed=noise_seed, log=log, dp_start_cost_g=start_g, progress=bar)
     _track(res, sys.argv)
     if not traces:
         res.pop("trajectories", None)
@@ -139,6 +140,30 @@ def command(
                        f"{x['unmet_demand_steps']:5d} {x['limit_violation_steps']:4d}")
 
     emit(res, as_json, human)
+
+
+class _progress_bar:
+    """A progress bar on stderr: which run (strategy, seed, disturbance) is doing what, steps of the cycle."""
+
+    def __enter__(self):
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        self.prog = Progress(TextColumn("[bold]evaluate[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
+                             TextColumn("steps"), TimeElapsedColumn(), console=Console(file=sys.stderr))
+        self.prog.__enter__()
+        self.task = self.prog.add_task("", total=1)
+        self.what = None
+        return self
+
+    def __call__(self, what, done, total):
+        if what != self.what:
+            self.what = what
+            self.prog.update(self.task, description=what, completed=done, total=total)
+        elif done % 20 == 0 or done == total:
+            self.prog.update(self.task, completed=done)
+
+    def __exit__(self, *exc):
+        return self.prog.__exit__(*exc)
 
 
 def _track(res, argv):

@@ -183,7 +183,8 @@ def trajectory(rec: dict, trace: dict, speed_mps, dt_s: float) -> dict:
 
 
 def run_agent(policy, handle, speed, accel, demand, *, soc0_frac, soc_target_frac, coolant0_c, ambient_c, dt_s,
-              disturbance_pct=0.0, noise_seed=0):
+              disturbance_pct=0.0, noise_seed=0, on_step=None):
+    """Drive the cycle with a trained agent (deterministic); ``on_step(steps_done, n_steps)`` after each decision."""
     from phevcal.env.envs import ConventionalRLEnv, ObservationNoise, RLECMSEnv
     cfg = policy.manifest["config"]
     cls = RLECMSEnv if policy.manifest["strategy"] == "rl-ecms" else ConventionalRLEnv
@@ -202,6 +203,8 @@ def run_agent(policy, handle, speed, accel, demand, *, soc0_frac, soc_target_fra
         a = policy(obs)
         acts.append(float(np.asarray(a).reshape(-1)[0]))
         obs, _, term, trunc, _ = wrapped.step(a)
+        if on_step is not None:
+            on_step(env.k, env.n)
         if term or trunc:
             break
     tr = _trace_from_env(env)
@@ -212,12 +215,15 @@ def run_agent(policy, handle, speed, accel, demand, *, soc0_frac, soc_target_fra
 def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=0.34, coolant0_c=90.0,
              ambient_c=25.0, dt_s=1.0, agents=None, disturbances=(), lam_ecms=None, aecms_params=None,
              train_cycle="nedc", dp_soc_step_frac=0.001, dp_controls=161, dp_soc_band_frac=None, noise_seed=0,
-             log=None, dp_start_cost_g=None):
+             log=None, dp_start_cost_g=None, progress=None):
     """Run every strategy; return {"results": [...], "summary": [...], "meta": {...}, "trajectories": [...]}.
 
     ``trajectories`` holds one entry per result record, in the same order (see ``trajectory``): the
     per-step traces the scores were computed from (the charge-sustaining reference runs of a
-    charge-depleting start are not included)."""
+    charge-depleting start are not included).
+
+    ``progress(what, steps_done, n_steps)`` is called as each run drives the cycle (``what`` names the
+    run, e.g. ``"[3/7] rl-ecms seed 0"``, and what it is doing) -- the CLI draws it as a progress bar."""
     from phevcal.cycles import load_cycle
     log = log or (lambda m: None)
     veh = handle.veh
@@ -245,14 +251,32 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
         trajs.append(trajectory(rec, trace, v, dt_s))
         return rec
 
-    def plant_run(ctrl):
+    n_runs = sum(len((agents or {}).get(s) or []) * (1 + len(disturbances)) if s in ("rl-ecms", "rl") else 1
+                 for s in strategies)
+    n_steps = int(v.size)
+
+    def tell(what):
+        if progress is not None:
+            progress(f"[{min(len(results) + 1, n_runs)}/{n_runs}] {what}", 0, n_steps)
+
+    def stepper(what):
+        """on_step for run_agent: (steps done, n) -> progress."""
+        if progress is None:
+            return None
+        label = f"[{min(len(results) + 1, n_runs)}/{n_runs}] {what}"
+        return lambda done, n: progress(label, int(done), n_steps)
+
+    def plant_run(ctrl, what):
+        cb = stepper(f"{what}: driving {cyc.name}")
         return rollout(handle.make(dt_s), ctrl, v, a, soc0_frac=soc0_frac, coolant0_c=coolant0_c,
-                       ambient_c=ambient_c, demand_kw=demand)
+                       ambient_c=ambient_c, demand_kw=demand,
+                       on_step=None if cb is None else (lambda k, obs, out: cb(k + 1, n_steps)))
 
     for strat in strategies:
         if strat == "dp":
             from phevcal.control import dp
             log(f"dp: solving on {cyc.name} (SOC step {dp_soc_step_frac}, {dp_controls} controls)")
+            tell("dp: solving the dynamic programme")
             bounds = None
             if dp_soc_band_frac is not None:   # DP's SOC grid limited to a band around the start/target SOC
                 bounds = (max(lo, min(soc0_frac, soc_target_frac) - dp_soc_band_frac),
@@ -262,13 +286,14 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
                            soc_bounds=bounds,
                            soc_step_frac=dp_soc_step_frac, n_controls=dp_controls, candidates=handle.candidates,
                            soc_dot=handle.soc_dot, start_cost_g=start_g)
-            tr = plant_run(DPController(sol))
+            tr = plant_run(DPController(sol), "dp")
             add(_record("dp", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc,
                         extra={"dp_quasi_static_fuel_g": sol.fuel_from(soc0_frac), "dp_kernel_wall_s": sol.wall_s,
                                "dp_start_cost_g": start_g}),
                 tr)
         elif strat == "ecms":
             if lam_ecms is None:
+                tell("ecms: offline-optimal constant λ")
                 oc = optimal_constant_lambda(veh, v, a, soc0_frac=soc0_frac, soc_target_frac=soc_target_frac,
                                              dt_s=dt_s, candidates=handle.candidates, grid=grid,
                                              cycle_candidates=cc)
@@ -278,11 +303,12 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
                 lam, extra = float(lam_ecms), {"lambda": float(lam_ecms), "lambda_source": "given"}
             log(f"ecms: lambda = {lam:.3f}")
             tr = plant_run(ECMSController(veh, lam, dt_s=dt_s, candidates=handle.candidates, p_bat_grid_kw=grid,
-                                          cycle_candidates=cc))
+                                          cycle_candidates=cc), "ecms")
             add(_record("ecms", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc, extra=extra), tr)
         elif strat == "a-ecms":
             if aecms_params is None:
                 log(f"a-ecms: tuning (lambda0, Kp, Ki) on {train_cycle}")
+                tell(f"a-ecms: tuning (λ0, Kp, Ki) on {train_cycle}")
                 tp = tune_aecms(handle, train_cycle, soc0_frac=soc_target_frac, soc_target_frac=soc_target_frac,
                                 dt_s=dt_s)
                 params = {k: tp[k] for k in ("lam0", "kp", "ki")}
@@ -291,11 +317,11 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
                 params, src = dict(aecms_params), "given"
             ctrl = AECMSController(veh, params["lam0"], params["kp"], params["ki"], soc_ref_frac=soc_target_frac,
                                    dt_s=dt_s, candidates=handle.candidates, p_bat_grid_kw=grid, cycle_candidates=cc)
-            tr = plant_run(ctrl)
+            tr = plant_run(ctrl, "a-ecms")
             add(_record("a-ecms", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc,
                         extra={"aecms": params, "aecms_source": src}), tr)
         elif strat == "rb":
-            tr = plant_run(RuleBasedAdapter(veh, dt_s=dt_s, soc_target_frac=soc_target_frac))
+            tr = plant_run(RuleBasedAdapter(veh, dt_s=dt_s, soc_target_frac=soc_target_frac), "rb")
             add(_record("rb", cyc.name, None, tr, dt_s=dt_s, distance_km=dist_km, sc=sc), tr)
         else:  # rl-ecms / rl
             pols = (agents or {}).get(strat) or []
@@ -308,12 +334,14 @@ def evaluate(handle, cycle_name, strategies, *, soc0_frac=0.34, soc_target_frac=
                 kw = dict(soc0_frac=soc0_frac, soc_target_frac=soc_target_frac, coolant0_c=coolant0_c,
                           ambient_c=ambient_c, dt_s=dt_s)
                 log(f"{strat}: agent seed {seed}")
-                tr0 = run_agent(pol, handle, v, a, demand, **kw)
+                tr0 = run_agent(pol, handle, v, a, demand, on_step=stepper(f"{strat} seed {seed}: driving {cyc.name}"),
+                                **kw)
                 base = _record(strat, cyc.name, seed, tr0, dt_s=dt_s, distance_km=dist_km, sc=sc,
                                extra={"agent": pol.manifest.get("ref"), "tau": pol.manifest["config"]["tau"]})
                 add(base, tr0)
                 for pct in disturbances:
-                    trd = run_agent(pol, handle, v, a, demand, disturbance_pct=float(pct), noise_seed=noise_seed, **kw)
+                    trd = run_agent(pol, handle, v, a, demand, disturbance_pct=float(pct), noise_seed=noise_seed,
+                                    on_step=stepper(f"{strat} seed {seed}, {float(pct):g} % state noise"), **kw)
                     rec = _record(strat, cyc.name, seed, trd, dt_s=dt_s, distance_km=dist_km, sc=sc,
                                   extra={"agent": pol.manifest.get("ref"), "tau": pol.manifest["config"]["tau"],
                                          "disturbance_pct": float(pct), "noise_seed": noise_seed})

@@ -54,9 +54,27 @@ def short_cycle(tmp_path_factory):
 def res(short_cycle):
     agents = {"rl-ecms": [_ConstantPolicy("rl-ecms", 1.3, 0, 9), _ConstantPolicy("rl-ecms", 0.8, 1, 9)],
               "rl": [_ConstantPolicy("rl", 20.0, 0, 3)]}
-    return evaluate(_handle(), short_cycle, ["dp", "ecms", "a-ecms", "rb", "rl-ecms", "rl"], soc0_frac=0.5,
-                    soc_target_frac=0.5, dp_soc_step_frac=0.002, dp_soc_band_frac=0.05, dp_controls=41,
-                    agents=agents, aecms_params={"lam0": 1.0, "kp": 5.0, "ki": 0.1}, disturbances=[10])
+    calls = []
+    out = evaluate(_handle(), short_cycle, ["dp", "ecms", "a-ecms", "rb", "rl-ecms", "rl"], soc0_frac=0.5,
+                   soc_target_frac=0.5, dp_soc_step_frac=0.002, dp_soc_band_frac=0.05, dp_controls=41,
+                   agents=agents, aecms_params={"lam0": 1.0, "kp": 5.0, "ki": 0.1}, disturbances=[10],
+                   progress=lambda what, done, total: calls.append((what, done, total)))
+    out["progress_calls"] = calls
+    return out
+
+
+def test_progress_names_each_run_and_what_it_does(res):
+    calls = res["progress_calls"]
+    last = {}
+    for what, done, total in calls:
+        assert total == N_STEPS and 0 <= done <= total
+        last[what] = done
+    driving = [w for w in last if "driving" in w or "noise" in w]
+    assert len(driving) == len(res["results"]) == 10     # 4 model-based, 3 agents, 3 disturbed runs
+    assert all(last[w] == N_STEPS for w in driving)      # every run drove the whole cycle
+    assert "[1/10] dp: solving the dynamic programme" in last and "[2/10] ecms: offline-optimal constant λ" in last
+    assert "[6/10] rl-ecms seed 0, 10 % state noise" in last and "[7/10] rl-ecms seed 1: driving wltc_part" in last
+    assert "[10/10] rl seed 0, 10 % state noise" in last
 
 
 def test_evaluate_returns_one_trajectory_per_record_with_the_scored_numbers(res):
