@@ -1,7 +1,10 @@
 """Compiled (numba) one-step kernels for streaming RNN/LSTM inference inside the plant.
 
-Same arithmetic as the numpy path of ``_TorchResidual.stream_step`` (tested equal); one call per
-plant step for all B plants, without numpy's per-operation overhead.
+Same arithmetic as the numpy path of ``_TorchResidual.stream_step`` (tested equal to 1e-7); one call
+per plant step for all B plants, without numpy's per-operation overhead. tanh and the sigmoid go
+through one exp each (libm's tanh cost more than all the rest); from 8 plants on, the two products
+of the gate pre-activations are BLAS calls over the batch. Batched over 64 plants this took the LSTM
+plant from 0.29x to 0.41x the physics-only plant's speed (bench_residual, same run).
 """
 
 from __future__ import annotations
@@ -17,80 +20,87 @@ except Exception:  # pragma: no cover
     HAVE_NUMBA = False
 
 
-def _dense_tanh(x_row, w, bias, out):
-    """out = tanh(x_row @ w + bias), loops ordered so the inner one runs along w's rows (SIMD)."""
-    n = w.shape[1]
-    for j in range(n):
-        out[j] = bias[j]
-    for k in range(w.shape[0]):
-        xk = x_row[k]
-        for j in range(n):
-            out[j] += xk * w[k, j]
-    for j in range(n):
-        out[j] = math.tanh(out[j])
+def _tanh(x):
+    """tanh through one exp (exact identity; cheaper than libm's tanh). Clamped: |x| > 20 is +-1
+    to double precision, and no exp overflows (fastmath assumes no infinities)."""
+    x = min(max(x, -20.0), 20.0)
+    return 2.0 / (1.0 + math.exp(-2.0 * x)) - 1.0
 
 
-def _gates(z, hrow, w_ih, w_hh, b, g):
-    n = g.shape[0]
-    for j in range(n):
-        g[j] = b[j]
-    for k in range(w_ih.shape[0]):
-        zk = z[k]
-        for j in range(n):
-            g[j] += zk * w_ih[k, j]
-    for k in range(w_hh.shape[0]):
-        hk = hrow[k]
-        for j in range(n):
-            g[j] += hk * w_hh[k, j]
+def _sigmoid(x):
+    x = min(max(x, -40.0), 40.0)
+    return 1.0 / (1.0 + math.exp(-x))
+
+
+def _pre(a, x_mean, x_std, w_in, b_in, w_ih, w_hh, b, h):
+    """Gate pre-activations of all B streams: tanh(((a - mean)/std) W_in + b_in) W_ih + h W_hh + b.
+
+    Batched (B >= 8): two BLAS products over the whole batch; else row by row."""
+    B, C = a.shape
+    G = w_ih.shape[1]
+    Z = np.empty((B, w_in.shape[1]))
+    for bi in range(B):
+        for j in range(w_in.shape[1]):
+            Z[bi, j] = b_in[j]
+        for k in range(C):
+            xk = (a[bi, k] - x_mean[k]) / x_std[k]
+            for j in range(w_in.shape[1]):
+                Z[bi, j] += xk * w_in[k, j]
+        for j in range(w_in.shape[1]):
+            Z[bi, j] = _tanh(Z[bi, j])
+    if B >= 8:
+        g = np.dot(Z, w_ih) + np.dot(h, w_hh)
+        for bi in range(B):
+            for j in range(G):
+                g[bi, j] += b[j]
+        return g
+    g = np.empty((B, G))
+    for bi in range(B):
+        for j in range(G):
+            g[bi, j] = b[j]
+        for k in range(w_ih.shape[0]):
+            zk = Z[bi, k]
+            for j in range(G):
+                g[bi, j] += zk * w_ih[k, j]
+        for k in range(w_hh.shape[0]):
+            hk = h[bi, k]
+            for j in range(G):
+                g[bi, j] += hk * w_hh[k, j]
+    return g
 
 
 def _lstm_step(a, x_mean, x_std, w_in, b_in, w_ih, w_hh, b, w_out, b_out, h, c, y_out):
-    B, C = a.shape
+    B = a.shape[0]
     H = w_hh.shape[0]
-    xs = np.empty(C, dtype=a.dtype)
-    z = np.empty(w_in.shape[1], dtype=a.dtype)
-    g = np.empty(4 * H, dtype=a.dtype)
+    g = _pre(a, x_mean, x_std, w_in, b_in, w_ih, w_hh, b, h)
     for bi in range(B):
-        for k in range(C):
-            xs[k] = (a[bi, k] - x_mean[k]) / x_std[k]
-        _dense_tanh(xs, w_in, b_in, z)
-        _gates(z, h[bi], w_ih, w_hh, b, g)
         s = b_out[0]
         for j in range(H):
-            ig = 1.0 / (1.0 + math.exp(-g[j]))
-            fg = 1.0 / (1.0 + math.exp(-g[H + j]))
-            gg = math.tanh(g[2 * H + j])
-            og = 1.0 / (1.0 + math.exp(-g[3 * H + j]))
-            cn = fg * c[bi, j] + ig * gg
+            cn = _sigmoid(g[bi, H + j]) * c[bi, j] + _sigmoid(g[bi, j]) * _tanh(g[bi, 2 * H + j])
             c[bi, j] = cn
-            hn = og * math.tanh(cn)
+            hn = _sigmoid(g[bi, 3 * H + j]) * _tanh(cn)
             h[bi, j] = hn
             s += hn * w_out[j, 0]
         y_out[bi] = s
 
 
 def _rnn_step(a, x_mean, x_std, w_in, b_in, w_ih, w_hh, b, w_out, b_out, h, c, y_out):
-    B, C = a.shape
+    B = a.shape[0]
     H = w_hh.shape[0]
-    xs = np.empty(C, dtype=a.dtype)
-    z = np.empty(w_in.shape[1], dtype=a.dtype)
-    g = np.empty(H, dtype=a.dtype)
+    g = _pre(a, x_mean, x_std, w_in, b_in, w_ih, w_hh, b, h)
     for bi in range(B):
-        for k in range(C):
-            xs[k] = (a[bi, k] - x_mean[k]) / x_std[k]
-        _dense_tanh(xs, w_in, b_in, z)
-        _gates(z, h[bi], w_ih, w_hh, b, g)
         s = b_out[0]
         for j in range(H):
-            hn = math.tanh(g[j])
+            hn = _tanh(g[bi, j])
             h[bi, j] = hn
             s += hn * w_out[j, 0]
         y_out[bi] = s
 
 
 if HAVE_NUMBA:
-    _dense_tanh = numba.njit(cache=True, fastmath=True)(_dense_tanh)
-    _gates = numba.njit(cache=True, fastmath=True)(_gates)
+    _tanh = numba.njit(cache=True, fastmath=True, inline="always")(_tanh)
+    _sigmoid = numba.njit(cache=True, fastmath=True, inline="always")(_sigmoid)
+    _pre = numba.njit(cache=True, fastmath=True)(_pre)
     lstm_step = numba.njit(cache=True, fastmath=True)(_lstm_step)
     rnn_step = numba.njit(cache=True, fastmath=True)(_rnn_step)
 else:  # pragma: no cover

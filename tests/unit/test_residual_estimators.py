@@ -166,13 +166,14 @@ def test_streaming_recurrent_model(family, tmp_path):
 
 
 @pytest.mark.parametrize("family", ["rnn", "lstm"])
-def test_compiled_stream_step_equals_numpy(family):
+@pytest.mark.parametrize("batch", [5, 64])  # row-by-row and BLAS paths of the kernel
+def test_compiled_stream_step_equals_numpy(family, batch):
     Xa, ya = _series(300, 1)
     rm = ResidualModel(make_estimator(family, seed=0, **dict(SMALL[family], stream=True, max_epochs=2)),
                        ["a", "b"], 4, "coolant").fit([(Xa, ya, None)])
     est = rm.estimator
-    a = np.random.default_rng(0).normal(size=(5, 3))
-    s1, s2 = est.stream_state(5), est.stream_state(5)
+    a = 3.0 * np.random.default_rng(0).normal(size=(batch, 3))  # large inputs: saturating gates too
+    s1, s2 = est.stream_state(batch), est.stream_state(batch)
     for _ in range(3):
         y1 = est.stream_step(s1, a)
         y2 = est._stream_step_np(s2, a)
