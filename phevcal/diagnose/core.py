@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phevcal.diagnose.residuals import TARGETS, TargetData, error_metrics, smooth, structure
-from phevcal.diagnose.search import SearchConfig, _get, _param_paths, complexity, fit_terms, profile_ci, search
+from phevcal.diagnose.search import (SearchConfig, _get, _param_paths, complexity, fit_terms, is_interaction,
+                                     profile_ci, search)
 from phevcal.diagnose.statement import coef_unit, name_for, statement_for
 from phevcal.physics.declared import DeclaredEffect, Term
 
@@ -151,7 +152,7 @@ def _look_ahead(cand, res, td: TargetData, cfg: DiagnoseConfig, say):
     term found on what it leaves, and keep the one whose pair explains more (the simpler on a tie).
     Two effects acting together (e.g. at engine starts) can make a product look best alone."""
     single = res.get("best_single")
-    if cand.spec["form"] != "product" or single is None:
+    if not is_interaction(cand.spec, res.get("relative_to", ())) or single is None:
         return cand
     from phevcal.diagnose.search import loto_set
     joint = {}
@@ -163,6 +164,52 @@ def _look_ahead(cand, res, td: TargetData, cfg: DiagnoseConfig, say):
         say(f"[diagnose] look-ahead {c.label} + {partner.label if partner else None}: joint gain {joint[id(c)]:.3f}")
     m = max(cfg.search.product_margin_abs, cfg.search.product_margin * (1.0 - joint[id(single)]))
     return single if joint[id(single)] >= joint[id(cand)] - m else cand
+
+
+def _twin(cand, res, td: TargetData):
+    """The other parametrisation of a candidate: a relative variant's absolute basis, or an
+    absolute constant/hinge/step/decay's relative variant -- refined and scored on ``td``."""
+    from phevcal.diagnose.library import RELATIVE_FORMS, relative, relative_base
+    from phevcal.diagnose.search import Candidate, _design, loto_single, refine
+
+    rel = tuple(res.get("relative_to", ()))
+    if not rel:
+        return None
+    base = relative_base(cand.spec, rel)
+    if base is not None:
+        spec = copy.deepcopy(base)
+    elif cand.spec["form"] in RELATIVE_FORMS and cand.spec.get("signal") not in rel:
+        spec = relative(cand.spec, rel[0])
+    else:
+        return None
+    spec, bounds = refine(spec, td, res["library"])
+    m, ys = _design(td, [spec], td.fit_tests)
+    g, i = loto_single(m, ys)
+    from phevcal.physics.declared import spec_key
+    return Candidate(spec, float(g[0]), int(i[0]), len(td.fit_tests), label=spec_key(spec["signal"], spec["form"],
+                     spec["params"]), param_bounds=bounds, grid_spec=cand.grid_spec)
+
+
+def _joint_with_partner(c, td: TargetData, cfg: DiagnoseConfig):
+    """Held-out gain of ``c`` together with the best term found on what ``c`` leaves."""
+    from phevcal.diagnose.search import loto_set
+    coef = fit_terms([c.spec], td)["coef"]
+    partner = search(_subtract(td, [c.spec], coef), cfg.search)["best"]
+    return loto_set([c.spec] + ([partner.spec] if partner is not None else []), td), partner
+
+
+def _choose_form(cand, res, td: TargetData, cfg: DiagnoseConfig, say):
+    """Absolute or relative (a change by an amount or by a fraction of the modelled value): the
+    same number of parameters, so held-out evidence alone decides -- with a one-step look-ahead,
+    as another effect acting at the same time can favour the wrong form of the first term."""
+    twin = _twin(cand, res, td)
+    if twin is None or twin.improved_folds < res["need_folds"] or twin.gain <= 0:
+        return cand
+    ja, pa = _joint_with_partner(cand, td, cfg)
+    jb, pb = _joint_with_partner(twin, td, cfg)
+    say(f"[diagnose] form: {cand.label} (+ {pa.label if pa else None}) joint {ja:.4f} vs "
+        f"{twin.label} (+ {pb.label if pb else None}) joint {jb:.4f}")
+    return twin if jb > ja else cand
 
 
 def _item(c) -> dict:
@@ -191,7 +238,7 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
         for target, td in tds.items():
             if target in exhausted:
                 continue
-            res = search(td, cfg.search)
+            res = search(td, cfg.search, cv=it_no == 0)
             if it_no == 0:
                 summaries[target] = structure(td, res["drivers"])
                 summaries[target]["library_size"] = res["library_size"]
@@ -199,7 +246,8 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
                 summaries[target]["top_candidates"] = res["ranking"][:8]
             b = res["best"]
             say(f"[diagnose] iteration {it_no + 1} {target}: best {b.label if b else None} "
-                f"gain {b.gain if b else 0:.3f} (structured share {res['drivers']['structured_share']:.3f})")
+                f"gain {b.gain if b else 0:.3f}" + (f" (structured share {res['drivers']['structured_share']:.3f})"
+                                                     if res["drivers"]["structured_share"] is not None else ""))
             if b is not None and b.gain >= cfg.search.min_gain and b.improved_folds >= res["need_folds"]:
                 cands[target] = (b, res)
             else:
@@ -210,6 +258,7 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
         cand, res = cands[target]
         td = tds[target]
         cand = _look_ahead(cand, res, td, cfg, say)
+        cand = _choose_form(cand, res, td, cfg, say)
         td0 = _with_residual(td, [x["effect"] for x in found[target]])
         items = _fit_target(target, found[target] + [_item(cand)], td0, cfg, len(td.fit_tests))
         if items is None:
@@ -238,7 +287,8 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
                 if new is None or new.label == old.get("label") or new.improved_folds < res["need_folds"]:
                     continue
                 clearly = new.gain > old_gain + max(m_abs, m_rel * (1.0 - old_gain))
-                simpler = (complexity(new.spec) < complexity(old["spec"])
+                rel = res.get("relative_to", ())
+                simpler = (complexity(new.spec, rel) < complexity(old["spec"], rel)
                            and new.gain >= old_gain - max(m_abs, m_rel * (1.0 - new.gain)))
                 if not (clearly or simpler):
                     continue

@@ -9,7 +9,12 @@ transformations of every available signal of the effect-state dict (docs/CONTRAC
   (:func:`event_clocks`), linear and as exponential decays at a grid of time constants;
 * hinge (above / below) and step (above) terms of every continuous channel at a grid of knots
   spread evenly over the channel's 5-95 % range in the data;
-* pairwise products of the leading terms (:func:`products`), built after a first ranking.
+* pairwise products of the leading terms (:func:`products`), built after a first ranking;
+* relative (percentage) variants: for a target whose own modelled value is a signal (the fuel
+  rate m^q), each constant, hinge, step and event-clock decay also as ``model value × basis`` --
+  a change of the target by a *fraction* of itself rather than by a fixed amount. The two
+  parametrisations have the same number of parameters and compete on held-out evidence alone
+  (:func:`phevcal.diagnose.search.complexity` counts them alike).
 
 Every candidate is a basis spec ``{signal, form, params}`` of :mod:`phevcal.physics.declared`,
 so that a chosen candidate becomes a declared term with no translation.
@@ -33,6 +38,31 @@ EVENT_CLOCKS = ("t_since_engine_start_s", "t_since_engine_stop_s", "t_since_mode
 DISCRETE = ("eng_on", "mode")
 # how each channel is turned into candidate bases
 CONTINUOUS_FORMS = ("linear", "rate", "lag", "integral", "hinge_above", "hinge_below", "step_above")
+# forms that also enter relative to the target's modelled value (a percentage change)
+RELATIVE_FORMS = ("constant", "hinge_above", "hinge_below", "step_above", "exp_decay")
+
+
+def relative(spec: dict, signal: str) -> dict:
+    """``signal × spec``: the relative (percentage) variant of a basis (``linear(signal)`` for the constant)."""
+    lin = {"signal": signal, "form": "linear", "params": {}}
+    if spec["form"] == "constant":
+        return lin
+    return {"signal": f"{signal}*{spec['signal']}", "form": "product",
+            "params": {"factors": [lin, {"signal": spec["signal"], "form": spec["form"], "params": dict(spec["params"])}]}}
+
+
+def relative_base(spec: dict, relative_to=()) -> dict | None:
+    """The absolute basis of a relative variant (``None`` when ``spec`` is not one)."""
+    if spec["form"] == "linear" and spec.get("signal") in relative_to:
+        return {"signal": "", "form": "constant", "params": {}}
+    if spec["form"] != "product" or len(spec["params"]["factors"]) != 2:
+        return None
+    a, b = spec["params"]["factors"]
+    for x, y in ((a, b), (b, a)):
+        if x["form"] == "linear" and x["signal"] in relative_to and y["form"] in RELATIVE_FORMS \
+                and y["signal"] not in relative_to:
+            return y
+    return None
 
 
 @dataclass(frozen=True)
@@ -103,8 +133,10 @@ class Library:
 
 
 def build_library(frames: dict[str, pd.DataFrame], signals: list[str], cfg: LibraryConfig = LibraryConfig(),
-                  mask_col: str | None = None, no_rate=()) -> Library:
-    """All single-signal candidates for ``signals`` (knots from the masked rows of all tests)."""
+                  mask_col: str | None = None, no_rate=(), relative_to=()) -> Library:
+    """All single-signal candidates for ``signals`` (knots from the masked rows of all tests), and
+    their relative variants ``r × basis`` for each signal ``r`` of ``relative_to`` (the target's
+    own modelled value)."""
     lib = Library(signals=list(signals))
 
     def add(signal, form, params=None, bounds=None):
@@ -152,6 +184,16 @@ def build_library(frames: dict[str, pd.DataFrame], signals: list[str], cfg: Libr
                 pname = "threshold" if form == "step_above" else "knot"
                 for i, k in enumerate(knots):
                     add(s, form, {pname: round(k, 6)}, {pname: ladder(knots, i)})
+    have = set(lib.labels())
+    for r in relative_to:
+        for spec in list(lib.specs):
+            if spec["form"] not in RELATIVE_FORMS or spec.get("signal") in relative_to:
+                continue
+            rel = relative(spec, r)
+            key = spec_key(rel["signal"], rel["form"], rel["params"])
+            if key not in have:
+                have.add(key)
+                lib.specs.append(rel)
     return lib
 
 
@@ -174,11 +216,26 @@ def products(leading: list[dict], lib: Library) -> list[dict]:
     return out
 
 
+_FRAME_DATA: dict = {}
+
+
+def frame_data(f: pd.DataFrame) -> dict:
+    """The numeric columns of a frame as float arrays (cached per frame object: the search builds
+    design matrices over the same frames many times)."""
+    hit = _FRAME_DATA.get(id(f))
+    if hit is None or hit[0] is not f or hit[2] != tuple(f.columns):
+        if len(_FRAME_DATA) > 256:
+            _FRAME_DATA.clear()
+        hit = (f, {c: f[c].to_numpy(dtype=float) for c in f.columns if f[c].dtype.kind in "fiub"}, tuple(f.columns))
+        _FRAME_DATA[id(f)] = hit
+    return hit[1]
+
+
 def design_matrix(specs: list[dict], frames: dict[str, pd.DataFrame], dt_s: float) -> dict[str, np.ndarray]:
     """{test: (n_rows, n_specs) matrix} of basis values over each whole test."""
     out = {}
     for tid, f in frames.items():
-        data = {c: f[c].to_numpy(dtype=float) for c in f.columns if f[c].dtype.kind in "fiub"}
+        data = frame_data(f)
         n = len(f)
         cols = [basis_series(s, data, dt_s, n) for s in specs]
         out[tid] = np.column_stack(cols) if cols else np.zeros((n, 0))

@@ -7,11 +7,13 @@ exactly where the plant adds it (docs/CONTRACTS.md, effects):
 * **fuel** — model fuel rate at the logged engine speed and torque: the residual room's replay
   (``phevcal.residual.replay``, m^a of Eq. 11) when it is installed, else the quasi-static map
   m^q (``EngineMap.fuel_rate_gps``). ``fuel_rate_gps`` effects add to it while the engine runs.
-  The effect-state signal ``fuel_rate_gps`` is the quasi-static m^q before effects, as the plant
-  and the residual replay hand it to their effects (phevcal/physics/declared.py says why). The
-  fuel effects are added to m^a replayed *without* them: the heat of the extra fuel, which in the
-  plant warms the coolant and so shifts m^d slightly, is left out here (≈0.1 % of the fuel for a
-  +10 % enrichment; tests/unit/test_diagnose_effect_state.py).
+  The effect-state signal ``fuel_rate_gps`` is the quasi-static m^q before effects, as the
+  plant and the residual replay hand it to their effects (phevcal/physics/declared.py says why).
+  With fuel or coolant-heat effects, the physics is replayed *with* them: their heat warms the
+  coolant, which shifts m^d; the model fuel is then that replay's m^a (without the effects' own
+  fuel) plus the effects evaluated on the diagnosis' signals -- the plant's fuel step for step
+  (tests/unit/test_diagnose_effect_state.py). Leaving that heat out left a small residual that
+  correlates with the temperatures, and it was traced as spurious intake-temperature terms.
 * **electrical** — model battery power from the logged machine operating points
   (``MachineMap.elec_power_kw`` of MG1 and MG2) plus the vehicle's declared auxiliary load and
   the engine's start energy on the step it starts (as the plant draws it);
@@ -34,6 +36,7 @@ import pandas as pd
 from phevcal.diagnose.library import event_clocks
 from phevcal.diagnose.residuals import TargetData, smooth
 from phevcal.errors import PhevcalError
+from phevcal.physics.fuel import averaged
 from phevcal.units import RADPS_PER_RPM
 
 ENG_ON_RPM = 300.0        # engine counted as running above this speed (idle is ~800-1000 rpm)
@@ -157,8 +160,7 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
                 mf = np.asarray(fuel_model(logged, sig), float)
                 b["fuel"] = (mf, "user fuel model", mf)
             else:
-                st = {"coolant_temp_c": float(logged["coolant_temp_c"].iloc[0]) if "coolant_temp_c" in logged else 20.0}
-                b["fuel"] = _model_fuel(vehicle, logged, sig, dt_s, st)
+                b["fuel"] = _model_fuel(vehicle, logged, sig, dt_s, _start(logged, sig))
         if "electrical" in targets and el_ok:
             p = (vehicle.mot_map.elec_power_kw(logged["mot_speed_rpm"].to_numpy(), logged["mot_torque_nm"].to_numpy())
                  + vehicle.gen_map.elec_power_kw(logged["gen_speed_rpm"].to_numpy(), logged["gen_torque_nm"].to_numpy())
@@ -188,8 +190,13 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
 
     def evaluate(effects) -> dict:
         out = {}
-        if info["targets"].get("coolant", {}).get("available"):
-            out["coolant"] = _coolant(vehicle, prepared, effects, dt_s, fit, heldout)
+        cool_on = info["targets"].get("coolant", {}).get("available")
+        # the physics replayed with the effects (their heat changes the temperatures, and those m^d)
+        thermal = [e for e in effects if e.target in ("fuel_rate_gps", "coolant_heat_kw")]
+        fuel_replay = bool(info["targets"].get("fuel", {}).get("available") and fuel_model is None and thermal)
+        sims = _replays(vehicle, prepared, effects, dt_s) if (cool_on or fuel_replay) else {}
+        if cool_on:
+            out["coolant"] = _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims)
         for target in ("fuel", "electrical"):
             if not info["targets"].get(target, {}).get("available"):
                 continue
@@ -198,6 +205,12 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
             for tid, (logged, sig) in prepared.items():
                 model0 = base[tid][target][0]
                 g = sig.copy()
+                if target == "fuel" and fuel_replay:
+                    # m^a of the replay with the effects, less their direct fuel (added below, from
+                    # the diagnosis' own signals): what the plant's m^a is with the effects' heat
+                    sim = sims[tid]
+                    model0 = np.where(sig["eng_on"].to_numpy() > 0, averaged(sim["fuel_d_gps"].to_numpy(float),
+                                                                            sim["fuel_q_gps"].to_numpy(float)), 0.0)
                 if target == "fuel":
                     g["fuel_rate_gps"] = base[tid][target][2]   # effect-state: m^q before effects, as the plant
                     measured = logged["fuel_rate_gps"].to_numpy(float)
@@ -222,10 +235,30 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
     return evaluate, info
 
 
-def _coolant(vehicle, prepared, effects, dt_s, fit, heldout) -> TargetData:
+def _start(logged: pd.DataFrame, sig: pd.DataFrame) -> dict:
+    """Start temperatures of a replay: the first logged coolant (and oil) and ambient temperature."""
+    st = {"coolant_temp_c": float(logged["coolant_temp_c"].iloc[0]) if "coolant_temp_c" in logged else 20.0,
+          "ambient_temp_c": float(sig["ambient_temp_c"].iloc[0]) if "ambient_temp_c" in sig else 25.0}
+    if "oil_temp_c" in logged:
+        st["oil_temp_c"] = float(logged["oil_temp_c"].iloc[0])
+    return st
+
+
+def _replays(vehicle, prepared, effects, dt_s) -> dict:
+    """{test: the residual room's replay of the physics with ``effects``}."""
+    from phevcal.residual.replay import replay
+    out = {}
+    for tid, (logged, sig) in prepared.items():
+        for e in effects:
+            if hasattr(e, "reset"):
+                e.reset()
+        out[tid] = replay(vehicle, logged, dt_s=dt_s, start=_start(logged, sig), effects=list(effects))
+    return out
+
+
+def _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims) -> TargetData:
     """Heat-flow residual of the coolant balance, and the free-running temperature error."""
     from phevcal.physics import thermal as th_mod
-    from phevcal.residual.replay import replay
 
     th = vehicle.engine.thermal
     lhv = vehicle.engine.mvm.lhv_kj_per_g
@@ -234,14 +267,7 @@ def _coolant(vehicle, prepared, effects, dt_s, fit, heldout) -> TargetData:
     frames = {}
     for tid, (logged, sig) in prepared.items():
         meas = logged["coolant_temp_c"].to_numpy(float)
-        start = {"coolant_temp_c": float(meas[0]),
-                 "ambient_temp_c": float(sig["ambient_temp_c"].iloc[0]) if "ambient_temp_c" in sig else 25.0}
-        if "oil_temp_c" in logged:
-            start["oil_temp_c"] = float(logged["oil_temp_c"].iloc[0])
-        for e in effects:
-            if hasattr(e, "reset"):
-                e.reset()
-        sim = replay(vehicle, logged, dt_s=dt_s, start=start, effects=list(effects))
+        sim = sims[tid]
         g = sig.copy()
         # the log holds the temperature at the end of each step; the step's heat flows act on
         # the temperature at its start (explicit Euler, as the plant): backward difference.

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phevcal.diagnose.library import (EVENT_CLOCKS, Library, LibraryConfig, available_signals,
-                                      build_library, design_matrix, products)
+                                      build_library, design_matrix, products, relative_base)
 from phevcal.diagnose.residuals import TargetData, lag1_autocorr, smooth
 from phevcal.physics.declared import basis_series, spec_key
 
@@ -55,8 +55,10 @@ def _fit_rows(td: TargetData, tests) -> dict:
     return {t: td.masked(t) for t in tests}
 
 
-def drivers(td: TargetData, signals: list[str], cfg: SearchConfig = SearchConfig()) -> dict:
-    """Structured share (held-out R² of XGBoost, by whole tests) and SHAP ranking of signals."""
+def drivers(td: TargetData, signals: list[str], cfg: SearchConfig = SearchConfig(), cv: bool = True) -> dict:
+    """Structured share (held-out R² of XGBoost, by whole tests) and SHAP ranking of signals.
+    ``cv=False``: the ranking only (one XGBoost fit instead of one per fold plus one);
+    ``structured_share`` is then None."""
     import xgboost as xgb
 
     tests = td.fit_tests
@@ -78,7 +80,7 @@ def drivers(td: TargetData, signals: list[str], cfg: SearchConfig = SearchConfig
         return X, y
 
     sse = tot = 0.0
-    if len(tests) >= 2:
+    if cv and len(tests) >= 2:
         # whole tests held out together, at most xgb_folds groups (round robin over the tests)
         k = min(len(tests), cfg.xgb_folds)
         groups = [tests[i::k] for i in range(k)]
@@ -94,7 +96,7 @@ def drivers(td: TargetData, signals: list[str], cfg: SearchConfig = SearchConfig
                 e = ys[h] - m.predict(Xs[h])
                 sse += float(e @ e)
                 tot += float(ys[h] @ ys[h])
-    share = max(0.0, 1.0 - sse / tot) if tot > 0 else 0.0
+    share = (max(0.0, 1.0 - sse / tot) if tot > 0 else 0.0) if cv else None
     X = np.concatenate([Xs[t] for t in tests])
     y = np.concatenate([ys[t] for t in tests])
     m = model().fit(*cap(X, y))
@@ -103,7 +105,7 @@ def drivers(td: TargetData, signals: list[str], cfg: SearchConfig = SearchConfig
     tot_imp = float(imp.sum())
     ranking = sorted(({"signal": s, "shap_share": float(v / tot_imp) if tot_imp > 0 else 0.0}
                       for s, v in zip(signals, imp)), key=lambda d: -d["shap_share"])
-    return {"structured_share": float(share), "ranking": ranking}
+    return {"structured_share": None if share is None else float(share), "ranking": ranking}
 
 
 def _grams(mats: dict, ys: dict) -> tuple[dict, dict, dict]:
@@ -191,6 +193,11 @@ def _set(spec, path, value):
     s = copy.deepcopy(spec)
     _sub(s, path)["params"][path[-1]] = float(value)
     return s
+
+
+def is_interaction(spec: dict, relative_to=()) -> bool:
+    """A product of two signals' terms (a relative variant is a single term, not an interaction)."""
+    return spec["form"] == "product" and relative_base(spec, relative_to) is None
 
 
 def _bounds_for(spec, path, lib: Library):
@@ -353,8 +360,13 @@ def fit_terms(specs: list[dict], td: TargetData, tests=None) -> dict:
 
 
 # ------------------------------------------------------------------------------- search
-def complexity(spec: dict) -> int:
-    """Simplest first: constant 0; a line 1; one nonlinear parameter or a rate/integral 2; products add."""
+def complexity(spec: dict, relative_to=()) -> int:
+    """Simplest first: constant 0; a line 1; one nonlinear parameter or a rate/integral 2; products add.
+    A relative variant (the target's modelled value × a basis, :mod:`phevcal.diagnose.library`)
+    counts as its basis: a change by a fraction is as simple as a change by an amount."""
+    base = relative_base(spec, relative_to)
+    if base is not None:
+        return complexity(base)
     f = spec["form"]
     if f == "product":
         return 1 + sum(complexity(x) for x in spec["params"]["factors"])
@@ -375,15 +387,19 @@ class Candidate:
     grid_spec: dict | None = None    # the grid point it was refined from
 
 
-def search(td: TargetData, cfg: SearchConfig = SearchConfig(), driver_info: dict | None = None) -> dict:
-    """Rank the library on ``td`` and return {'best': Candidate | None, 'ranking': [...], 'drivers': ...}."""
+def search(td: TargetData, cfg: SearchConfig = SearchConfig(), driver_info: dict | None = None,
+           cv: bool = False) -> dict:
+    """Rank the library on ``td`` and return {'best': Candidate | None, 'ranking': [...], 'drivers': ...}.
+    ``cv``: also estimate the residual's structured share (cross-validated XGBoost; the ranking of
+    driving signals needs one fit only)."""
     tests = td.fit_tests
     frames = {t: td.frames[t] for t in tests}
     sigs = available_signals(frames, exclude=set(td.exclude))
     if driver_info is None:
-        driver_info = drivers(td, sigs, cfg)
+        driver_info = drivers(td, sigs, cfg, cv=cv)
     lead_sigs = [d["signal"] for d in driver_info["ranking"] if d["shap_share"] >= cfg.min_signal_share][:cfg.top_signals]
-    lib = build_library(frames, lead_sigs, cfg.library, mask_col="mask", no_rate=td.no_rate)
+    rel = tuple(x for x in td.model_outputs if x in sigs)
+    lib = build_library(frames, lead_sigs, cfg.library, mask_col="mask", no_rate=td.no_rate, relative_to=rel)
     mats, ys = _design(td, lib.specs, tests)
     nf = len(tests)
     need = max(1, int(np.ceil(nf / 2))) if nf >= 2 else 1
@@ -395,7 +411,7 @@ def search(td: TargetData, cfg: SearchConfig = SearchConfig(), driver_info: dict
     for j in order:
         s = lib.specs[j]
         fam = (s["signal"], s["form"])
-        if fam in seen or s["form"] == "constant" or gain[j] <= 0:
+        if fam in seen or s["form"] in ("constant", "product") or gain[j] <= 0:
             continue
         seen.add(fam)
         leading.append(s)
@@ -447,7 +463,7 @@ def search(td: TargetData, cfg: SearchConfig = SearchConfig(), driver_info: dict
         if g_pg[k] > fg + cfg.product_margin:
             keep.append(k)
     lin = [x for x in leading if x["form"] == "linear"]
-    prods_ref = products([c.spec for c in singles] + lin, lib)
+    prods_ref = products([c.spec for c in singles if c.spec["form"] != "product"] + lin, lib)
     g_pr, i_pr = score(prods_ref)
     prods = [prods_grid[k] for k in keep] + prods_ref
     p_gain, p_imp = np.r_[g_pg[keep], g_pr], np.r_[i_pg[keep], i_pr]
@@ -461,7 +477,7 @@ def search(td: TargetData, cfg: SearchConfig = SearchConfig(), driver_info: dict
     best = None
     if ok:
         top = max(ok, key=lambda c: c.gain)
-        for c in sorted(ok, key=lambda c: (complexity(c.spec), -c.gain)):
+        for c in sorted(ok, key=lambda c: (complexity(c.spec, rel), -c.gain)):
             if c.gain >= top.gain - max(cfg.product_margin_abs, cfg.product_margin * (1.0 - c.gain)):
                 best = c
                 break
@@ -469,4 +485,6 @@ def search(td: TargetData, cfg: SearchConfig = SearchConfig(), driver_info: dict
     return {"best": best, "ranking": ranking[:15], "drivers": driver_info, "library_size": len(lib.specs) + len(prods),
             "signals": sigs, "leading_signals": lead_sigs, "library": lib, "need_folds": need,
             "refined": [{"label": c.label, "gain": c.gain, "improved_folds": c.improved_folds} for c in pool],
-            "best_single": max((c for c in singles if c.improved_folds >= need), key=lambda c: c.gain, default=None)}
+            "relative_to": rel,
+            "best_single": max((c for c in singles if c.improved_folds >= need and not is_interaction(c.spec, rel)),
+                               key=lambda c: c.gain, default=None)}

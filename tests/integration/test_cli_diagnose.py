@@ -93,11 +93,6 @@ def _said(out):
     return "\n".join(e["statement"][:220] for e in out["effects"])
 
 
-MULT = ("known limitation: the +12 % fuel above 27 kW comes out as a constant-g/s step at 26.9 kW plus a "
-        "torque hinge, not as fuel_rate_gps x step (on these cycles the two fit about equally and the simpler "
-        "form is kept); the threshold is found")
-
-
 def test_post_start_enrichment(planted):
     ps = [t for t in _terms(planted, "fuel") if t["form"] == "exp_decay" and t["signal"] == "t_since_engine_start_s"]
     assert ps, _said(planted)
@@ -107,16 +102,19 @@ def test_post_start_enrichment(planted):
     assert main["ci_low"] < main["coef"] < main["ci_high"]
 
 
-@pytest.mark.xfail(reason=MULT, strict=False)
 def test_power_enrichment_is_multiplicative(planted):
+    """+12 % of the fuel above 27 kW: found as a percentage (fuel_rate_gps × step), not as a fixed
+    g/s step -- the library offers both parametrisations and held-out evidence picks one."""
     mult = [t for t in _terms(planted, "fuel") if t["form"] == "product"
             and {f["signal"] for f in t["params"]["factors"]} == {"fuel_rate_gps", "eng_power_kw"}]
     assert len(mult) == 1, _said(planted)
     facs = {f["signal"]: f for f in mult[0]["params"]["factors"]}
-    assert facs["fuel_rate_gps"]["form"] == "linear"
-    thr = facs["eng_power_kw"]["params"].get("threshold", facs["eng_power_kw"]["params"].get("knot"))
-    assert thr == pytest.approx(P_KW, rel=0.25)
+    assert facs["fuel_rate_gps"]["form"] == "linear" and facs["eng_power_kw"]["form"] == "step_above"
+    assert facs["eng_power_kw"]["params"]["threshold"] == pytest.approx(P_KW, rel=0.25)
     assert mult[0]["coef"] == pytest.approx(FRAC, rel=0.25)
+    assert mult[0]["ci_low"] < mult[0]["coef"] < mult[0]["ci_high"]
+    # and the absolute step it used to be taken for is not there as well
+    assert not [t for t in _terms(planted, "fuel") if t["form"] == "step_above" and t["signal"] == "eng_power_kw"]
 
 
 def test_engine_start_clock_and_power_threshold_are_the_fuel_drivers(planted):

@@ -84,8 +84,11 @@ def test_replay_and_diagnosis_agree_with_the_plant(drive):
     base = evaluate([])["fuel"].frames["t0"]["predicted"].to_numpy()
     plant_added = log["fuel_rate_gps"].to_numpy() - log["fuel_rate_a_gps"].to_numpy()
     assert np.max(plant_added) > 0.05                  # the effect is really in the comparison
-    # the effect's contribution is the plant's, step for step (same m^q, same gating)
-    np.testing.assert_allclose(pred - base, plant_added, atol=1e-9)
-    # the total differs only by the heat of the extra fuel, which warms the coolant a little and so
-    # changes m^d: the evaluator adds fuel effects to m^a replayed without them (documented)
-    np.testing.assert_allclose(pred, log["fuel_rate_gps"].to_numpy(), rtol=5e-3, atol=1e-6)
+    # the effect's own contribution is the plant's, step for step (same m^q, same gating) ...
+    from phevcal.physics.fuel import averaged
+    m_a = averaged(r["fuel_d_gps"].to_numpy(), r["fuel_q_gps"].to_numpy()) * r["eng_on"].to_numpy()
+    np.testing.assert_allclose(pred - m_a, plant_added, atol=1e-9)
+    # ... and the total is the plant's: the evaluator replays the physics with the effect, whose
+    # extra heat warms the coolant and so changes m^d (the base, without the effect, differs)
+    np.testing.assert_allclose(pred, log["fuel_rate_gps"].to_numpy(), atol=1e-6)
+    assert np.max(np.abs(base - m_a)) > 1e-4
