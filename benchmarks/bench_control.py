@@ -1,8 +1,10 @@
 """Control benchmarks (issue #6), each beside a baseline measured in the same run.
 
 1. ECMS decision time per step on the paper's vehicle (target < 1 ms; the ECU has 10 ms):
-   live kernel (``ecms_split``, one state), known-route table (``CycleCandidates.split``), and a
-   batch of 64 states per call -- against a plain Python loop over the candidates (baseline).
+   live kernel (``ecms_split``, one state), known-route table (``CycleCandidates.split``), the
+   ECU-style map (``ECMSMap``: candidates precomputed over a speed x acceleration grid, with the
+   fraction of decisions that pick the same candidate as the exact table), and a batch of 64 states
+   per call -- against a plain Python loop over the candidates (baseline).
 2. DP on WLTC at 0.1 % SOC resolution: numba kernel (with and without candidate compaction) beside
    the plain-numpy reference of the same recursion; state-control evaluations per second.
 3. RL training throughput (environment steps/s) with stable-baselines3 TD3: its default loop
@@ -45,6 +47,18 @@ def bench_ecms(h, v, a, n=200):
     for k in idx[:50]:
         ecms_split(veh, np.full(b, v[k]), np.full(b, a[k]), np.full(b, 0.34), np.linspace(0.5, 2, b), p_bat_grid_kw=grid)
     batched = (time.perf_counter() - t) / (50 * b)
+    # ECU-style map (control.ecms.ECMSMap): candidates precomputed over a (speed, accel) grid, bilinear
+    from phevcal.control.ecms import ECMSMap
+    t = time.perf_counter()
+    mp = ECMSMap(veh, p_bat_grid_kw=grid)
+    map_build = time.perf_counter() - t
+    mp.split(v[idx[0]], a[idx[0]], 0.34, 1.1)
+    t = time.perf_counter()
+    for k in idx:
+        mp.split(v[k], a[k], 0.34, 1.1)
+    map_ms = (time.perf_counter() - t) / n
+    same = np.mean([mp.split(v[k], a[k], 0.34, 1.1)["index"] == int(cc.split(int(k), 0.34, 1.1)["index"][0])
+                    for k in idx])
     # baseline: the same minimisation as a Python loop over the candidates (one kernel call each)
     m = 10
     t = time.perf_counter()
@@ -57,7 +71,8 @@ def bench_ecms(h, v, a, n=200):
     loop = (time.perf_counter() - t) / m
     return {"candidates": int(grid.size), "live_ms_per_decision": live * 1e3, "table_ms_per_decision": table * 1e3,
             "batched64_ms_per_state": batched * 1e3, "python_loop_ms_per_decision": loop * 1e3,
-            "speedup_live_vs_loop": loop / live, "target_ms": 1.0}
+            "speedup_live_vs_loop": loop / live, "target_ms": 1.0, "map_ms_per_decision": map_ms * 1e3,
+            "map_build_s": map_build, "map_same_pick_frac": float(same), "speedup_map_vs_loop": loop / map_ms}
 
 
 def bench_dp(h, v, a, quick=False):

@@ -160,3 +160,76 @@ class CycleCandidates:
         d = np.abs(self.c["eng_power_kw"][k][None, :] - pe[:, None])
         i = np.argmin(np.where(ok, d, d + 1e9), axis=1)
         return self._pick(k, i, sd, ok)
+
+
+class ECMSMap:
+    """Live ECMS from a candidate map precomputed over (vehicle speed, acceleration): what an ECU does.
+
+    The route need not be known. ``evaluate_candidates`` runs once, at construction, on the nodes of a
+    regular grid (``speed_step_mps`` x ``accel_step_mps2``) for every battery-power candidate; a decision
+    then interpolates the candidates' fuel rate and battery power bilinearly between the four nodes
+    around the state (a candidate counts as feasible only if it is feasible at each of them that carries weight: component and
+    battery limits as the kernel checks them at the map's nominal SOC), recomputes the SOC rate at the
+    actual SOC (Eq. 21) for the one-step SOC bounds, and minimises the same Hamiltonian as ``ecms_split``. It returns the grid battery power as the request
+    and the mode of the nearest node; the plant resolves the exact operating point. Cost per decision:
+    a few array operations over K candidates, independent of the physics kernel.
+    """
+
+    def __init__(self, veh, *, speed_step_mps=0.5, accel_step_mps2=0.1, speed_max_mps=45.0, accel_range_mps2=(-4.0, 4.0),
+                 p_bat_grid_kw=None, candidates=None, soc_nominal_frac=0.34, dt_s=1.0, soc_bounds=None, eta_ref=None):
+        if candidates is None:
+            from phevcal.physics.quasi_static import evaluate_candidates as candidates
+        from phevcal.physics import battery as _b
+        self.veh, self.dt_s = veh, float(dt_s)
+        self.grid = battery_power_grid_kw(veh) if p_bat_grid_kw is None else np.asarray(p_bat_grid_kw, float)
+        self.v_nodes = np.arange(0.0, speed_max_mps + 1e-9, speed_step_mps)
+        self.a_nodes = np.arange(accel_range_mps2[0], accel_range_mps2[1] + 1e-9, accel_step_mps2)
+        self.dv, self.da = float(speed_step_mps), float(accel_step_mps2)
+        nv, na, k = self.v_nodes.size, self.a_nodes.size, self.grid.size
+        fuel = np.empty((nv, na, k))
+        pb = np.empty((nv, na, k))
+        feas = np.empty((nv, na, k), bool)
+        mode = np.empty((nv, na, k), np.int64)
+        for i, vv in enumerate(self.v_nodes):      # one kernel call per speed node (memory stays small)
+            c = candidates(veh, np.full((na, 1), vv), self.a_nodes[:, None], self.grid[None, :],
+                           np.full((na, 1), soc_nominal_frac))
+            fuel[i] = np.broadcast_to(c["fuel_rate_gps"], (na, k))
+            pb[i] = np.broadcast_to(c["p_bat_kw"], (na, k))
+            feas[i] = np.broadcast_to(c["feasible"], (na, k))
+            mode[i] = np.broadcast_to(c["mode"], (na, k))
+        self.fuel, self.pb, self.feas, self.mode = fuel, pb, feas, mode
+        self.eta_ref = V.eta_ref(veh) if eta_ref is None else eta_ref
+        self.lo, self.hi = soc_bounds if soc_bounds is not None else V.soc_limits(veh)
+        self._bat = veh.battery
+        self._sd = _b.soc_dot_per_s
+
+    def split(self, speed_mps: float, accel_mps2: float, soc_frac: float, lam: float) -> dict:
+        """One decision (scalars in); the same keys as ``ecms_split`` for one state, as floats."""
+        x = min(max(float(speed_mps) / self.dv, 0.0), self.v_nodes.size - 1.000001)
+        y = min(max((float(accel_mps2) - self.a_nodes[0]) / self.da, 0.0), self.a_nodes.size - 1.000001)
+        i, j = int(x), int(y)
+        wx, wy = x - i, y - j
+        w = ((1 - wx) * (1 - wy), (1 - wx) * wy, wx * (1 - wy), wx * wy)
+        f4 = (self.fuel[i, j], self.fuel[i, j + 1], self.fuel[i + 1, j], self.fuel[i + 1, j + 1])
+        p4 = (self.pb[i, j], self.pb[i, j + 1], self.pb[i + 1, j], self.pb[i + 1, j + 1])
+        fuel = w[0] * f4[0] + w[1] * f4[1] + w[2] * f4[2] + w[3] * f4[3]
+        pb = w[0] * p4[0] + w[1] * p4[1] + w[2] * p4[2] + w[3] * p4[3]
+        n4 = (self.feas[i, j], self.feas[i, j + 1], self.feas[i + 1, j], self.feas[i + 1, j + 1])
+        ok = np.ones(self.grid.size, bool)
+        for wk, fk in zip(w, n4):       # feasible at every node that carries weight
+            if wk > 1e-12:
+                ok &= fk
+        soc = float(soc_frac)
+        sd = np.asarray(self._sd(self._bat, pb, soc), float)
+        s_next = soc + sd * self.dt_s
+        ok = ok & ~((s_next < self.lo) & (sd < 0)) & ~((s_next > self.hi) & (sd > 0))
+        h = hamiltonian_gps(fuel, pb, float(lam), self.eta_ref)
+        if ok.any():
+            k = int(np.argmin(np.where(ok, h, _INF)))
+        else:
+            k = int(np.argmin(pb))
+        ni = i + int(wx >= 0.5)
+        nj = j + int(wy >= 0.5)
+        return {"index": k, "p_bat_req_kw": float(self.grid[k]), "p_bat_kw": float(pb[k]),
+                "mode": int(self.mode[ni, nj, k]), "fuel_rate_gps": float(fuel[k]), "soc_dot_per_s": float(sd[k]),
+                "h_gps": float(h[k]), "feasible": bool(ok.any())}

@@ -69,3 +69,27 @@ def test_cycle_candidates_pick_what_the_live_kernel_picks():
     for j, k in enumerate(ks):
         o = cc.split(int(k), socs[j], lams[j])
         assert np.isclose(o["h_gps"][0], live["h_gps"][j]) and o["mode"][0] == live["mode"][j]
+
+
+def test_ecms_map_picks_what_the_live_kernel_picks_at_its_nodes_and_interpolates_between():
+    from phevcal.control.ecms import ECMSMap
+    from phevcal.vehicles import load_vehicle
+    veh = load_vehicle("paper_phev")
+    grid = battery_power_grid_kw(veh, 41)
+    mp = ECMSMap(veh, speed_step_mps=1.0, accel_step_mps2=0.25, speed_max_mps=20.0, accel_range_mps2=(-1.0, 1.0),
+                 p_bat_grid_kw=grid)
+    rng = np.random.default_rng(0)
+    for _ in range(25):   # on the nodes the map is the kernel
+        v = float(rng.integers(1, 20))
+        a = float(rng.choice(mp.a_nodes))
+        soc, lam = float(rng.uniform(0.3, 0.4)), float(rng.uniform(0.8, 1.4))
+        live = ecms_split(veh, v, a, soc, lam, p_bat_grid_kw=grid)
+        m = mp.split(v, a, soc, lam)
+        assert m["index"] == int(live["index"][0]) and m["mode"] == int(live["mode"][0])
+        assert abs(m["fuel_rate_gps"] - float(live["fuel_rate_gps"][0])) < 1e-5
+    # between nodes: the fuel of each candidate is the bilinear blend of its four nodes
+    m = mp.split(10.5, 0.125, 0.34, 1.1)
+    k = m["index"]
+    i, j = 10, int(round((0.0 - mp.a_nodes[0]) / 0.25))
+    blend = 0.25 * (mp.fuel[i, j, k] + mp.fuel[i, j + 1, k] + mp.fuel[i + 1, j, k] + mp.fuel[i + 1, j + 1, k])
+    assert abs(m["fuel_rate_gps"] - blend) < 1e-9
