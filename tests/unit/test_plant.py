@@ -196,7 +196,7 @@ def test_effect_errors(veh, tmp_path):
         p.step(10.0, 0.0, 0.0)
     with pytest.raises(PhevcalError, match="not callable"):
         EffectSet([42])
-    with pytest.raises(PhevcalError, match="cannot import"):
+    with pytest.raises(PhevcalError, match="cannot be imported"):  # the one loader (synth re-exports it)
         load_effect("no_such_pkg_xyz.mod:f")
     f = tmp_path / "eff.py"
     f.write_text("def acc(s):\n    return {'elec_load_kw': 0.5}\nclass Obj:\n    def __call__(self, s):\n        return {}\n")

@@ -58,7 +58,7 @@ def test_module_spec_from_working_directory(monkeypatch):
 def test_entry_point_name(monkeypatch):
     from importlib.metadata import EntryPoint
 
-    import phevcal.synth.plugins as pl
+    import phevcal.physics.effects as pl  # the loader synth re-exports
     eps = [EntryPoint(name="bigstart", value=f"{EFF}:big_post_start_enrichment", group=pl.ENTRY_POINT_GROUP)]
     monkeypatch.setattr(pl, "_entry_points", lambda: eps)
     assert load_effect("bigstart")(state())["fuel_rate_gps"] == pytest.approx(0.5)
