@@ -398,12 +398,12 @@ class Runner:
         run, so that a run killed without a chance to clean up (SIGKILL, power loss) still tells the
         report what finished."""
         steps = {}
-        for st in self.spec.steps:
+        for i, st in enumerate(self.spec.steps):
             p = plans.get(st.name)
             steps[st.name] = ({"stage": st.uses, "status": "pending", "run_id": None, "reason": "not reached yet",
-                               "error": None} if p is None else
+                               "error": None, "order": i} if p is None else
                               {"stage": p.uses, "status": p.status or "pending", "run_id": p.run_id,
-                               "reason": p.reason, "error": p.error})
+                               "reason": p.reason, "error": p.error, "order": i})
         self.store.log_params(prid, {"steps": steps})
 
     def _record_pipeline(self, prid, plans, status, error, seconds) -> dict:
@@ -416,9 +416,11 @@ class Runner:
                    "not_available": missing, "complete": status == "finished" and not missing,
                    "nothing_to_do": status == "finished" and not ran, "seconds": round(seconds, 3)}
         try:
+            order = {st.name: i for i, st in enumerate(self.spec.steps)}
             self.store.log_params(prid, {"steps": {p.name: {"stage": p.uses, "status": p.status,
                                                               "run_id": p.run_id, "reason": p.reason,
-                                                              "error": p.error} for p in plans.values()},
+                                                              "error": p.error, "order": order.get(p.name)}
+                                                   for p in plans.values()},
                                          "complete": summary["complete"]})
             self.store.finish_run(prid, status, error=error)
         except KeyboardInterrupt:           # a second Ctrl-C while recording: finish anyway

@@ -163,7 +163,9 @@ def collect(store, *, pipeline_run: int | None = None, pipeline_name: str | None
             run_status = "killed"
     data = ReportData(pipeline=pipeline_name, pipeline_run=pipeline_run, store_path=str(store.path),
                       run_status=run_status, run_error=run_error)
-    for name, s in steps.items():
+    # in pipeline order (the store keeps JSON keys sorted; the runner records each step's position)
+    items = sorted(steps.items(), key=lambda kv: (kv[1].get("order") is None, kv[1].get("order") or 0))
+    for name, s in items:
         if s.get("stage") == "report":
             continue
         data.steps.append(_load_step(store, name, s.get("stage"), s.get("status"), s.get("run_id")))

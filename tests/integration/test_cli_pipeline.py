@@ -309,6 +309,7 @@ def test_report_of_a_killed_pipeline_shows_what_finished_and_the_next_run_repair
     assert doc["run_status"] == "killed"
     assert {s["name"]: (s["status"], s["in_report"]) for s in doc["steps"]} == \
         {"first": ("finished", True), "slow": ("killed", False), "after": ("not_run", False)}
+    assert [s["name"] for s in doc["steps"]] == ["first", "slow", "after"]      # in pipeline order
     html = Path(doc["html"]).read_text()
     assert "did not finish: its process was killed" in html and "data-status='killed'" in html
     r = invoke("report")                              # the human form says it too
