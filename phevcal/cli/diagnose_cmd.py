@@ -74,7 +74,7 @@ def command(
                 written = stage.write_plant(out, run_id=run_id)
                 st.log_artifact(run_id, "plant", written["path"], written["content_hash"])
             from phevcal.atomic import atomic_dir
-            from phevcal.diagnose.figures import residual_figures
+            from phevcal.diagnose.figures import hybrid_figures, residual_figures
             from phevcal.paths import artifacts_root
             fig_dir = artifacts_root() / "reports" / "diagnose" / f"run{run_id}"
             n = 1
@@ -82,7 +82,8 @@ def command(
                 n += 1
                 fig_dir = artifacts_root() / "reports" / "diagnose" / f"run{run_id}-{n}"
             with atomic_dir(fig_dir) as tmp:
-                figs = [str(fig_dir / Path(f).name) for f in residual_figures(res["tds_before"], res["tds_after"], tmp)]
+                figs = [str(fig_dir / Path(f).name) for f in residual_figures(res["tds_before"], res["tds_after"], tmp)
+                        + hybrid_figures(hyb.get("traces") or {}, tmp)]
             for f in figs:
                 st.log_artifact(run_id, "figure", f)
             for e in all_errors:

@@ -115,7 +115,7 @@ def compare(before: list[dict], models_before: dict, after: list[dict], models_a
     """Hybrid errors before/after per target and test, and what is left for the learned model."""
     pb, pa = hybrid_predictions(before, models_before), hybrid_predictions(after, models_after)
     fb = {t["id"]: t for t in before}
-    errors, left = [], {}
+    errors, left, traces = [], {}, {}
     targets = [t for t in ("coolant", "fuel") if t in models_before or t in models_after]
     for tgt in targets:
         energy = {"before": {}, "after": {}}
@@ -133,6 +133,10 @@ def compare(before: list[dict], models_before: dict, after: list[dict], models_a
                 if tgt == "fuel":
                     e = e[prep["frame"]["eng_on"].to_numpy(bool)]
                 sp = _split_name(t["split"])
+                if sp == "held_out":
+                    tr = traces.setdefault(tgt, {}).setdefault(tid, {"time_s": prep["frame"].get("time_s", None)})
+                    tr["measured"], tr[stage] = meas, pred[tgt]
+                    tr["physics_" + stage] = prep["frame"][PHYS[tgt]].to_numpy(float)
                 acc = energy[stage].setdefault(sp, [0.0, 0.0, 0])
                 acc[0] += float(np.nansum(r ** 2))
                 acc[1] += float(np.nansum(e ** 2))
@@ -154,4 +158,4 @@ def compare(before: list[dict], models_before: dict, after: list[dict], models_a
                 "learned_share_after": (1.0 - a[1] / a[0]) if a[0] > 0 else None,
                 "unit": UNITS[tgt]}
         left[tgt] = rows
-    return {"errors": errors, "residual_left": left}
+    return {"errors": errors, "residual_left": left, "traces": traces}

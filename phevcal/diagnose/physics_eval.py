@@ -30,6 +30,8 @@ The target's own measurement is never a signal of its own residual.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 
@@ -188,13 +190,22 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
     say(f"[diagnose] targets: {', '.join(k for k, v in info['targets'].items() if v['available'])}; "
         f"fit tests {fit}, held-out {heldout}")
 
+    _cache: dict = {}
+
     def evaluate(effects) -> dict:
         out = {}
         cool_on = info["targets"].get("coolant", {}).get("available")
         # the physics replayed with the effects (their heat changes the temperatures, and those m^d)
         thermal = [e for e in effects if e.target in ("fuel_rate_gps", "coolant_heat_kw")]
         fuel_replay = bool(info["targets"].get("fuel", {}).get("available") and fuel_model is None and thermal)
-        sims = _replays(vehicle, prepared, effects, dt_s) if (cool_on or fuel_replay) else {}
+        sims = {}
+        if cool_on or fuel_replay:
+            # the replay depends on the effects with heat only (an electrical load does not change it)
+            key = json.dumps([e.to_dict() if hasattr(e, "to_dict") else repr(e) for e in thermal], sort_keys=True,
+                             default=str)
+            if _cache.get("key") != key:
+                _cache.update(key=key, sims=_replays(vehicle, prepared, effects, dt_s))
+            sims = _cache["sims"]
         if cool_on:
             out["coolant"] = _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims)
         for target in ("fuel", "electrical"):

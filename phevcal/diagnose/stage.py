@@ -106,7 +106,7 @@ def hybrid_record(h: dict | None) -> dict | None:
     """The JSON-able part of ``out["hybrid"]`` (what --json prints and the store keeps)."""
     if h is None:
         return None
-    return {k: v for k, v in h.items() if k not in ("refit_models", "errors")}
+    return {k: v for k, v in h.items() if k not in ("refit_models", "errors", "traces")}
 
 
 def write_plant(out: dict, *, run_id=None) -> dict:

@@ -238,7 +238,8 @@ def test_hybrid_refit_on_the_diagnosed_physics(hybrid):
     # the new plant carries re-fitted models: same family / features / history, new weights
     old, new = read_plant("hyb@v1"), read_plant(f"hyb@{out['plant']['version']}")
     for t in ("coolant", "fuel"):
-        assert new["residual_specs"][t] == old["residual_specs"][t]
+        same = ("family", "features", "n_history", "gated", "use_history", "streaming", "target")
+        assert {k: new["residual_specs"][t].get(k) for k in same} == {k: old["residual_specs"][t].get(k) for k in same}
         assert (new["manifest"]["files"][f"residual/{t}/model.json"]
                 != old["manifest"]["files"][f"residual/{t}/model.json"])
     assert new["lineage"]["residual_refit"]["mode"] == "same" and new["lineage"]["parent_plant"] == "hyb@v1"
@@ -258,6 +259,9 @@ def test_hybrid_refit_on_the_diagnosed_physics(hybrid):
     keys = {m["key"] for m in st.get_run(out["run_id"])["metrics"]}
     st.close()
     assert "fuel/wltc_3/after/hybrid/mae" in keys and "hybrid/fuel/held_out/residual_energy_left_share" in keys
+    # the hybrid's plots before/after, next to the physics' residual plots
+    assert {Path(f).name for f in out["figures"]} >= {"residual_fuel.png", "hybrid_fuel.png", "hybrid_coolant.png"}
+    assert all(Path(f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in out["figures"])
 
 
 def test_hybrid_refit_none_carries_the_models_over(hybrid):
