@@ -31,6 +31,7 @@ def _print_table(res):
                 sub = "subsample" if inf["n_train_samples"] < inf["n_available_samples"] else "all of them"
                 extra = f", trained on {inf['n_train_samples']} of {inf['n_available_samples']} windows ({sub})"
             typer.echo(f"  {fam}: residual history {'on' if inf.get('use_history') else 'off'}"
+                       f", domain guard {'on' if inf.get('guard') else 'off'}"
                        f"{', streaming' if inf.get('streaming') else ''}, {inf.get('n_epochs') or '-'} epochs, "
                        f"fit {inf.get('fit_s', 0):.1f} s{extra}")
     for k, v in res.get("headline", {}).items():
@@ -55,6 +56,7 @@ def command(
     max_epochs: int = typer.Option(None, "--max-epochs", help="cap on epochs of the networks"),
     svr_max_samples: int = typer.Option(None, "--svr-max-samples", help="SVR training windows (subsample)"),
     history: str = typer.Option("auto", "--history", help="residual history as input: auto (chosen on validation) | on | off"),
+    guard: str = typer.Option("auto", "--guard", help="domain guard: correction only within the training inputs' range: auto (chosen on validation) | on | off"),
     recurrent: str = typer.Option("stream", "--recurrent", help="rnn/lstm: stream (stateful, 1 step per plant step) | window (Eq. 15 window of M)"),
     dt_s: float = typer.Option(1.0, "--dt-s", help="plant step the residuals are fitted at"),
     fig_dir: Path = typer.Option(None, "--fig-dir", help="where Fig. 13-15 go (default artifacts/reports/fit-residual/<plant>-<version>)"),
@@ -141,7 +143,8 @@ def command(
         hyper[f] = h
     cool_target = float(veh.to_dict()["spec"]["engine"]["mvm"]["coolant_target_c"])
     res = fit_residuals(prepared, families=fams, targets=targets, features=feats, n_history=n_history,
-                        seed=seed, hyper=hyper, coolant_target_c=cool_target, history=history, progress=log)
+                        seed=seed, hyper=hyper, coolant_target_c=cool_target, history=history, progress=log,
+                        guard=guard)
     # ---- headline figures
     def get(tg, m, mode="free_run", sp="test"):
         return next((r for r in res["comparison"] if (r["target"], r["model"], r["mode"], r["split"]) ==
@@ -159,7 +162,7 @@ def command(
     with Store() as st:
         params = {"dataset": ds.ref, "dataset_hash": ds.hash, "model": fams, "target": targets,
                   "n_history": n_history, "seed": seed, "features": feats, "hyper": res["hyper"],
-                  "dt_s": dt_s, "split": split, "feature_mode": features, "history": history,
+                  "dt_s": dt_s, "split": split, "feature_mode": features, "history": history, "guard": guard,
                   "recurrent": recurrent, **{k: v for k, v in base.items()
                                                                              if k != "calibration"}}
         rid = st.start_run("fit-residual", params, sys.argv)

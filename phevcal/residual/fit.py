@@ -54,6 +54,7 @@ DEFAULT_HYPER = {
     "lstm": dict(hidden_size=32, learning_rate=3e-3, max_epochs=150, patience=20, stream=True, tbptt_steps=128),
 }
 HISTORY = ("auto", "on", "off")
+GUARD = ("auto", "on", "off")
 
 
 def _split(tests, name):
@@ -100,7 +101,7 @@ def _records(target, model, mode, split, meas, pred):
 def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), features: dict,
                   n_history: int = 10, seed: int = 0, hyper: dict | None = None,
                   coolant_target_c: float = 90.0, history: str = "auto", progress=None,
-                  per_target: dict | None = None) -> dict:
+                  per_target: dict | None = None, guard: str = "off") -> dict:
     """Fit every family for every target; return models, comparison records and traces.
 
     ``history``: whether the model sees the residual history (Eq. 15/17). ``on``: yes (the
@@ -110,8 +111,15 @@ def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), feat
 
     ``per_target`` (optional): ``{target: {"families": [...], "history": ..., "n_history": M,
     "hyper": {family: {...}}}}`` overrides those settings for one target (any key may be left
-    out). ``phevcal diagnose`` uses it to refit each target's chosen model exactly as it was.
+    out). ``phevcal diagnose`` uses it to refit each target's chosen model exactly as it was;
+    ``"guard"`` may be given there too.
+
+    ``guard``: the domain guard of the residual models (phevcal.residual.model): ``off`` (default:
+    the correction everywhere), ``on``, or ``auto`` -- per family, on where it lowers the model's
+    free-running validation MAE (the fit itself is the same either way).
     """
+    if guard not in GUARD:
+        raise PhevcalError(f"unknown --guard '{guard}'", channel="--guard", fix="use auto, on or off")
     if history not in HISTORY:
         raise PhevcalError(f"unknown --history '{history}'", channel="--history", fix="use auto, on or off")
     families = list(families)
@@ -138,7 +146,7 @@ def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), feat
         hist = o.get("history", history)
         if hist not in HISTORY:
             raise PhevcalError(f"unknown --history '{hist}'", channel="--history", fix="use auto, on or off")
-        return fams, hy, int(o.get("n_history", n_history)), hist
+        return fams, hy, int(o.get("n_history", n_history)), hist, o.get("guard", guard)
     say = progress or (lambda m: None)
     recs, models, chosen, fit_s, traces, info = [], {}, {}, {}, {}, {}
 
@@ -152,9 +160,9 @@ def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), feat
                 for t in tests}
         base = {"dynamic": dyn, "quasi_static": {k: np.full_like(v, coolant_target_c) for k, v in dyn.items()}}
         base["average"] = {k: 0.5 * (dyn[k] + base["quasi_static"][k]) for k in dyn}
-        fams_t, hyper_t, m_t, hist_t = opts("coolant")
+        fams_t, hyper_t, m_t, hist_t, guard_t = opts("coolant")
         res = _fit_target("coolant", tests, data, meas, dyn, base, fams_t, hyper_t, features["coolant"],
-                          m_t, seed, say, history=hist_t)
+                          m_t, seed, say, history=hist_t, guard=guard_t)
         recs += res["records"]
         models["coolant"], chosen["coolant"], fit_s["coolant"] = res["models"], res["chosen"], res["fit_s"]
         traces["coolant"], info["coolant"] = res["traces"], res["info"]
@@ -175,19 +183,19 @@ def fit_residuals(tests, *, families=FAMILIES, targets=("coolant", "fuel"), feat
         base = {"dynamic": {t["id"]: t["frame"]["fuel_d_gps"].to_numpy(float) for t in tests},
                 "quasi_static": {t["id"]: t["frame"]["fuel_q_gps"].to_numpy(float) for t in tests},
                 "average": m_a}
-        fams_t, hyper_t, m_t, hist_t = opts("fuel")
+        fams_t, hyper_t, m_t, hist_t, guard_t = opts("fuel")
         res = _fit_target("fuel", tests, data, meas, m_a, base, fams_t, hyper_t, features["fuel"],
-                          m_t, seed, say, data_one=data_one, gated=True, history=hist_t)
+                          m_t, seed, say, data_one=data_one, gated=True, history=hist_t, guard=guard_t)
         recs += res["records"]
         models["fuel"], chosen["fuel"], fit_s["fuel"] = res["models"], res["chosen"], res["fit_s"]
         traces["fuel"], info["fuel"] = res["traces"], res["info"]
     return {"comparison": recs, "models": models, "chosen": chosen, "fit_s": fit_s, "traces": traces,
             "info": info, "hyper": hyper, "n_history": n_history, "seed": seed, "features": features,
-            "history": history}
+            "history": history, "guard": guard}
 
 
 def _fit_target(target, tests, data, meas, phys, base, families, hyper, feats, M, seed, say,
-                data_one=None, gated=False, history="auto"):
+                data_one=None, gated=False, history="auto", guard="off"):
     data_one = data_one or data
     split_ids = {s: [t["id"] for t in _split(tests, s)] for s in SPLITS}
     recs = []
@@ -206,6 +214,14 @@ def _fit_target(target, tests, data, meas, phys, base, families, hyper, feats, M
     clip = (lambda v: np.maximum(v, 0.0)) if gated else (lambda v: v)
     all_ids = [t["id"] for t in tests]
     val_ids = split_ids["validation"]
+
+    def val_mae(rm):  # free-running validation MAE of the corrected target
+        fr_val = rm.free_run_many([data[i][0] for i in val_ids], [data[i][2] for i in val_ids] if gated else None)
+        pv = np.concatenate([clip(phys[i] + f) if not gated else
+                             np.where(data[i][2], clip(phys[i] + f), phys[i]) for i, f in zip(val_ids, fr_val)])
+        v = float(np.mean(np.abs(pv - np.concatenate([meas[i] for i in val_ids]))))
+        return v if np.isfinite(v) else float("inf")
+
     for fam in families:
         variants = {"auto": [True, False], "on": [True], "off": [False]}[history]
         tried = {}
@@ -216,15 +232,16 @@ def _fit_target(target, tests, data, meas, phys, base, families, hyper, feats, M
             t0 = time.perf_counter()
             rm.fit([data[i] for i in split_ids["train"]], [data[i] for i in val_ids])
             dt = time.perf_counter() - t0
-            fr_val = rm.free_run_many([data[i][0] for i in val_ids], [data[i][2] for i in val_ids] if gated else None)
-            pv = np.concatenate([clip(phys[i] + f) if not gated else
-                                 np.where(data[i][2], clip(phys[i] + f), phys[i]) for i, f in zip(val_ids, fr_val)])
-            v_mae = float(np.mean(np.abs(pv - np.concatenate([meas[i] for i in val_ids]))))
-            if not np.isfinite(v_mae):
-                v_mae = float("inf")
-            tried[use_hist] = (v_mae, rm, dt)
+            rm.guard = guard == "on"
+            tried[use_hist] = (val_mae(rm), rm, dt)
         use_hist = min(tried, key=lambda k: tried[k][0])
         _, rm, _ = tried[use_hist]
+        guard_mae = {}
+        if guard == "auto":  # same fit; the guard only changes where the correction is applied
+            for g_on in (False, True):
+                rm.guard = g_on
+                guard_mae["on" if g_on else "off"] = val_mae(rm) if g_on else tried[use_hist][0]
+            rm.guard = guard_mae["on"] < guard_mae["off"]
         fit_s[fam] = float(sum(v[2] for v in tried.values()))
         models[fam] = rm
         # one_step rows: the with-history variant when it was fitted (the paper's mode: measured
@@ -250,6 +267,7 @@ def _fit_target(target, tests, data, meas, phys, base, families, hyper, feats, M
         info[fam] = {"fit_s": fit_s[fam], "n_epochs": getattr(est, "n_epochs_", None),
                      "use_history": bool(use_hist), "streaming": rm.streaming,
                      "validation_free_run_mae_by_history": {("on" if k else "off"): tried[k][0] for k in tried},
+                     "guard": bool(rm.guard), "validation_free_run_mae_by_guard": guard_mae or None,
                      "fit_s_chosen": tried[use_hist][2],
                      "n_train_samples": getattr(est, "n_train_samples_", None),
                      "n_available_samples": getattr(est, "n_available_samples_", None)}

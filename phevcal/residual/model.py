@@ -8,6 +8,12 @@ error reported is the error the plant will have.
 Gating: a fuel correction is applied only while the engine runs (``gate`` = a boolean per step,
 from the plant's own ``eng_on``), and the corrected fuel rate is clipped at zero; training uses
 only gated-on steps. Coolant corrections are not gated.
+
+Domain guard (``guard=True``): the correction is applied only while every input lies within the
+range it took in the training tests (widened by ``GUARD_MARGIN`` of that range); outside, the model
+is not trusted to extrapolate and the correction is 0 (the physics alone). The range is recorded at
+``fit`` (``domain_``) whether or not the guard is on; ``phevcal.residual.fit`` switches it on where
+that lowers the free-running validation error.
 """
 
 from __future__ import annotations
@@ -21,10 +27,15 @@ from phevcal.residual.estimators import load_estimator
 from phevcal.residual.windows import HistoryBuffer, window_inputs
 
 
+GUARD_MARGIN = 0.05
+
+
 class ResidualModel:
     def __init__(self, estimator, features: list[str], n_history: int, target: str,
-                 gated: bool = False, unit: str = "", use_history: bool = True):
+                 gated: bool = False, unit: str = "", use_history: bool = True, guard: bool = False):
         self.use_history = bool(use_history)
+        self.guard = bool(guard)
+        self.domain_ = None
         self.estimator = estimator
         self.features = list(features)
         self.n_history = int(n_history)
@@ -69,7 +80,27 @@ class ResidualModel:
             out.append((np.concatenate([X, yprev[:, None]], axis=1), np.asarray(y, float), g))
         return out
 
+    def _fit_domain(self, tests):
+        rows = []
+        for X, _, gate in tests:
+            X = np.asarray(X, float).reshape(len(X), -1)
+            rows.append(X[np.asarray(gate, bool)] if (self.gated and gate is not None) else X)
+        A = np.concatenate(rows) if rows else np.zeros((0, len(self.features)))
+        if len(A):
+            lo, hi = A.min(axis=0), A.max(axis=0)
+            pad = GUARD_MARGIN * (hi - lo)
+            self.domain_ = {"lo": (lo - pad).tolist(), "hi": (hi + pad).tolist()}
+
+    def inside(self, X) -> np.ndarray:
+        """Per row of X (n, F): True where every input lies within the training domain."""
+        X = np.asarray(X, float).reshape(-1, len(self.features))
+        if self.domain_ is None:
+            return np.ones(len(X), bool)
+        lo, hi = np.asarray(self.domain_["lo"]), np.asarray(self.domain_["hi"])
+        return np.all((X >= lo) & (X <= hi), axis=1)
+
     def fit(self, train_tests, val_tests=None):
+        self._fit_domain(train_tests)
         if self.streaming:
             self.estimator.fit_sequences(self._seqs(train_tests), self._seqs(val_tests), feed_back=self.use_history)
             return self
@@ -90,6 +121,8 @@ class ResidualModel:
             out = self.estimator.predict(W)
         if self.gated and gate is not None:
             out = np.where(gate, out, 0.0)
+        if self.guard:
+            out = np.where(self.inside(X), out, 0.0)
         return out
 
     def free_run(self, X, gate=None) -> np.ndarray:
@@ -128,7 +161,8 @@ class ResidualModel:
     def spec(self) -> dict:
         return {"target": self.target, "family": self.estimator.family, "features": self.features,
                 "n_history": self.n_history, "gated": self.gated, "unit": self.unit,
-                "streaming": self.streaming, "use_history": self.use_history}
+                "streaming": self.streaming, "use_history": self.use_history,
+                "guard": self.guard, "domain": self.domain_}
 
     def save(self, directory) -> list[str]:
         d = Path(directory)
@@ -142,8 +176,10 @@ class ResidualModel:
         d = Path(directory)
         spec = json.loads((d / "spec.json").read_text())
         est = load_estimator(d)
-        return cls(est, spec["features"], spec["n_history"], spec["target"], spec.get("gated", False),
-                   spec.get("unit", ""), spec.get("use_history", True))
+        rm = cls(est, spec["features"], spec["n_history"], spec["target"], spec.get("gated", False),
+                 spec.get("unit", ""), spec.get("use_history", True), spec.get("guard", False))
+        rm.domain_ = spec.get("domain")
+        return rm
 
 
 class ResidualStepper:
@@ -170,6 +206,8 @@ class ResidualStepper:
             y = self.model.estimator._predict_fast(self.buf.push(x))
         if self.model.gated and gate is not None:
             y = np.where(np.asarray(gate, bool).reshape(-1), y, 0.0)
+        if self.model.guard:
+            y = np.where(self.model.inside(x), y, 0.0)
         seen = y if self.model.use_history else np.zeros_like(y)
         if self.stream:
             self.last = seen.copy()

@@ -14,7 +14,10 @@ torque, no ambient temperature, and it is another car than the paper's. So, stat
   identifiable from a warm-up below the thermostat and stays nominal) are first calibrated on the
   training phases (phevcal.calibrate.thermal), then the residual models correct that calibrated physics on the
   paper's coolant features (eng_speed_rpm, intake_temp_c, egr_temp_c, oil_temp_c, coolant_dynamic_c),
-  free-running from the start of each phase.
+  free-running from the start of each phase;
+- the domain guard (phevcal.residual.model) is chosen per family on the validation phase
+  (``guard="auto"``): the extra-high phase sits at the thermostat, above every temperature of the
+  warm-up the models were trained on, so a guarded model leaves the physics alone there.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ def estimate_torque(veh, f: pd.DataFrame) -> np.ndarray:
 
 
 def coolant_on_log(path, *, vehicle="paper_phev", families=("svm", "mlp", "rnn", "lstm"), n_history=10,
-                   seed=0, hyper=None, history="auto", progress=None) -> dict:
+                   seed=0, hyper=None, history="auto", guard="auto", progress=None) -> dict:
     from phevcal.calibrate.thermal import PATHS, calibrate_thermal
     from phevcal.residual.fit import fit_residuals
     from phevcal.residual.replay import replay
@@ -84,13 +87,20 @@ def coolant_on_log(path, *, vehicle="paper_phev", families=("svm", "mlp", "rnn",
         tests.append({"id": f"co2mpas_wltp_h:{name}", "cycle": "wltc", "split": name,
                       "frame": fr[m].reset_index(drop=True)})
     res = fit_residuals(tests, families=families, targets=["coolant"], features={"coolant": FEATURES},
-                        n_history=n_history, seed=seed, hyper=hyper, history=history, progress=say)
+                        n_history=n_history, seed=seed, hyper=hyper, history=history, progress=say,
+                        guard=guard)
+    # where the guard switched the correction off: the share of each phase outside the training domain
+    rm = res["models"]["coolant"][res["chosen"]["coolant"]]
+    outside = {x["split"]: float(1.0 - np.mean(rm.inside(x["frame"][FEATURES].to_numpy(float)))) for x in tests}
+    ranges = {x["split"]: [float(x["frame"]["coolant_meas_c"].min()), float(x["frame"]["coolant_meas_c"].max())]
+              for x in tests}
     nominal = {}
     for name, a, b in PHASES:
         m = (t >= a) & (t < b)
         nominal[name] = float(np.mean(np.abs(sim_nom["coolant_dynamic_c"].to_numpy()[m] - f["coolant_temp_c"].to_numpy()[m])))
     return {"log": str(Path(path).name), "thermal_calibration": cal, "nominal_physics_mae_c": nominal,
             "comparison": res["comparison"], "chosen": res["chosen"], "info": res["info"],
+            "outside_training_domain_frac": outside, "measured_coolant_range_c": ranges, "guard": guard,
             "torque": "estimated from road load (paper_phev parameters), idle floor %.1f kW" % IDLE_LOAD_KW,
             "split": "by WLTC phase: train low+medium, validation high, test extra high"}
 
@@ -116,7 +126,10 @@ def main(argv=None) -> int:
     for x in r["comparison"]:
         if x["mode"] == "free_run" and x["model"] != "quasi_static" and x["model"] != "average":
             print(f"  {x['model']:8s} {x['split']:10s} free-run MAE {x['mae']:.3f} degC")
-    print(f"chosen on validation: {r['chosen']['coolant']}")
+    print(f"chosen on validation: {r['chosen']['coolant']} (domain guard "
+          f"{'on' if r['info']['coolant'][r['chosen']['coolant']]['guard'] else 'off'})")
+    print(f"measured coolant range by phase (degC): {r['measured_coolant_range_c']}")
+    print(f"share of steps outside the training inputs' range: {r['outside_training_domain_frac']}")
     return 0
 
 

@@ -84,3 +84,46 @@ def test_bad_inputs():
         t["frame"]["fuel_meas_gps"] = 1.0
     with pytest.raises(PhevcalError, match="constant"):
         fit_residuals(tests, families=["mlp"], features=FEATS)
+
+
+def _shifted(i, split, hot):
+    """Like _test, but the 'hot' tests sit at a regime the training tests never reach (coolant 95-99
+    degC) where the measured error changes sign: a model trained on the warm-up extrapolates wrongly."""
+    t = _test(i, split)
+    fr = t["frame"]
+    if hot:
+        fr["coolant_dynamic_c"] = 95.0 + 4.0 * np.sin(np.arange(len(fr)) / 30.0)
+        fr["coolant_meas_c"] = fr["coolant_dynamic_c"] + 0.3
+    return t
+
+
+def test_domain_guard_leaves_physics_alone_outside_the_training_inputs(tmp_path):
+    from phevcal.residual.model import ResidualModel
+    tests = [_shifted(1, "train", False), _shifted(2, "train", False), _shifted(3, "validation", True),
+             _shifted(4, "test", True)]
+    off = fit_residuals(tests, families=["mlp"], targets=["coolant"], features=FEATS, n_history=3, hyper=FAST,
+                        history="off", guard="off")
+    auto = fit_residuals(tests, families=["mlp"], targets=["coolant"], features=FEATS, n_history=3, hyper=FAST,
+                         history="off", guard="auto")
+
+    def get(res, model, split="test"):
+        return next(r["mae"] for r in res["comparison"] if (r["model"], r["mode"], r["split"]) ==
+                    (model, "free_run", split))
+    inf = auto["info"]["coolant"]["mlp"]
+    # chosen on validation: there the unguarded model extrapolates and is worse than the physics
+    assert inf["validation_free_run_mae_by_guard"]["off"] > get(auto, "dynamic", "validation")
+    assert inf["guard"] is True
+    # on the test split (wholly outside the training range) the guarded model is the physics itself
+    assert get(auto, "mlp") == pytest.approx(get(auto, "dynamic"))
+    assert get(off, "mlp") > get(auto, "mlp")
+    # within the training range the guard changes nothing
+    assert get(auto, "mlp", "train") == pytest.approx(get(off, "mlp", "train"))
+    # the guard and its domain travel with the saved model
+    rm = auto["models"]["coolant"]["mlp"]
+    rm.save(tmp_path / "m")
+    back = ResidualModel.load(tmp_path / "m")
+    assert back.guard and back.domain_ == rm.domain_
+    X = tests[3]["frame"][FEATS["coolant"]].to_numpy(float)
+    assert not back.inside(X).any() and np.all(back.free_run(X) == 0.0)
+    with pytest.raises(PhevcalError, match="unknown --guard"):
+        fit_residuals(tests, families=["mlp"], features=FEATS, guard="maybe")
