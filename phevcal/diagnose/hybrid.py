@@ -52,6 +52,8 @@ def refit_settings(models: dict) -> dict:
         fam = rm.estimator.family
         per[t] = {"families": [fam], "history": "on" if rm.use_history else "off", "n_history": rm.n_history,
                   "hyper": {fam: params}}
+        if hasattr(rm, "guard"):  # the residual room's domain guard, as the parent had it
+            per[t]["guard"] = "on" if rm.guard else "off"
         feats[t] = list(rm.features)
     if len(seeds) > 1:
         raise PhevcalError(f"the plant's residual models were fitted with different seeds {sorted(seeds)}",

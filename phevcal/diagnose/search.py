@@ -45,6 +45,7 @@ class SearchConfig:
     xgb_trees: int = 80
     xgb_depth: int = 3
     xgb_max_rows: int = 20000
+    shap_rows: int = 5000           # rows the mean |SHAP| ranking is computed on
     xgb_folds: int = 4              # groups of whole tests for the structured-share estimate
     seed: int = 0
     library: LibraryConfig = field(default_factory=LibraryConfig)
@@ -100,7 +101,10 @@ def drivers(td: TargetData, signals: list[str], cfg: SearchConfig = SearchConfig
     X = np.concatenate([Xs[t] for t in tests])
     y = np.concatenate([ys[t] for t in tests])
     m = model().fit(*cap(X, y))
-    contrib = m.get_booster().predict(xgb.DMatrix(X), pred_contribs=True)[:, :-1]
+    # mean |SHAP| over at most shap_rows rows (a seeded subsample; the mean converges long before)
+    Xs_ = X if len(X) <= cfg.shap_rows else X[np.sort(np.random.default_rng(cfg.seed + 1).choice(
+        len(X), cfg.shap_rows, replace=False))]
+    contrib = m.get_booster().predict(xgb.DMatrix(Xs_), pred_contribs=True)[:, :-1]
     imp = np.mean(np.abs(contrib), axis=0)
     tot_imp = float(imp.sum())
     ranking = sorted(({"signal": s, "shap_share": float(v / tot_imp) if tot_imp > 0 else 0.0}

@@ -90,7 +90,7 @@ def refit_hybrid(out: dict, *, mode: str = "same", split: str | None = None, spl
         h["fit"] = {"comparison": rf["fit"]["comparison"], "chosen": rf["fit"]["chosen"],
                     "fit_s": rf["fit"]["fit_s"], "info": rf["fit"]["info"]}
         h["settings"] = {t: {"family": o["families"][0], "history": o["history"], "n_history": o["n_history"],
-                             "features": rf["settings"]["features"][t]}
+                             "guard": o.get("guard"), "features": rf["settings"]["features"][t]}
                          for t, o in rf["settings"]["per_target"].items()}
         h["seed"] = rf["settings"]["seed"]
         h["tests"] = {t["id"]: t["split"] for t in after}

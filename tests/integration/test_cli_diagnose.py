@@ -238,7 +238,7 @@ def test_hybrid_refit_on_the_diagnosed_physics(hybrid):
     # the new plant carries re-fitted models: same family / features / history, new weights
     old, new = read_plant("hyb@v1"), read_plant(f"hyb@{out['plant']['version']}")
     for t in ("coolant", "fuel"):
-        same = ("family", "features", "n_history", "gated", "use_history", "streaming", "target")
+        same = ("family", "features", "n_history", "gated", "use_history", "streaming", "target", "guard")
         assert {k: new["residual_specs"][t].get(k) for k in same} == {k: old["residual_specs"][t].get(k) for k in same}
         assert (new["manifest"]["files"][f"residual/{t}/model.json"]
                 != old["manifest"]["files"][f"residual/{t}/model.json"])
