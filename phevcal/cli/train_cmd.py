@@ -80,6 +80,8 @@ def command(
                                                             "Empty: best return on the training cycle."),
     cs_tol: float = typer.Option(0.02, "--cs-tol", min=0.0, max=0.5, help="Charge-sustaining tolerance on the "
                                                                           "validation cycles (SOC fraction)."),
+    keep_checkpoints: bool = typer.Option(False, "--keep-checkpoints", help="Keep every evaluated policy in the "
+                                                                            "agent artifact (checkpoints/)."),
     name: str = typer.Option(None, "--name", help="Agent name (default <strategy>-<cycle>-tau<tau>-s<seed>)."),
     as_json: bool = JSON_OPT,
 ):
@@ -113,7 +115,8 @@ def command(
             cfg = TrainConfig(strategy=strategy, algo=algo, dqn_bins=dqn_bins, cycle=cycle, episodes=episodes, tau=t, seed=s, decision_s=decision_s,
                               soc_target_frac=soc_target, soc0_spread_frac=soc0_spread, gradient_steps=gradient_steps,
                               train_freq=train_freq, n_steps=n_steps, gamma=gamma, learning_starts_episodes=warmup_episodes, buffer_size=buffer_size, checkpoint_every=checkpoint_every,
-                              n_envs=n_envs, val_cycles=val_list, cs_tol_frac=cs_tol)
+                              n_envs=n_envs, val_cycles=val_list, cs_tol_frac=cs_tol,
+                              keep_checkpoints=keep_checkpoints)
             nm = name or f"{strategy}{'' if algo == 'td3' else '-' + algo}-{cyc.name}-tau{t:g}-s{s}"
             if name and (len(taus) > 1 or len(seed_list) > 1):
                 nm = f"{name}-tau{t:g}-s{s}"

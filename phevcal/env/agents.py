@@ -19,6 +19,7 @@ part of the replay buffer, the learning curve and the RNG-relevant counters go t
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -71,6 +72,7 @@ class TrainConfig:
     # training cycle.
     val_cycles: list = field(default_factory=list)
     cs_tol_frac: float = 0.02
+    keep_checkpoints: bool = False   # keep every evaluated policy in the artifact (checkpoints/after-<ep>.zip)
     reward_scale: float = 10.0
     n_envs: int = 1          # >1: B episodes in lockstep on one batched plant (phevcal.env.batched)
     net_arch: list = field(default_factory=lambda: list(NET_ARCH))
@@ -290,6 +292,8 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, on_eval=
             rec.update(validation_score([(c, e, _deterministic_episode(model, e, cfg.soc_target_frac))
                                          for c, e in val_envs], plant_handle.veh, cfg))
         best = max((selection_key(e) for e in evals), default=None)
+        if cfg.keep_checkpoints:
+            model.save(work / f"eval-after-{len(curve)}.zip")
         evals.append(rec)
         if on_eval is not None:
             on_eval(rec)
@@ -337,7 +341,7 @@ def train(cfg: TrainConfig, plant_handle, *, work_dir, on_episode=None, on_eval=
         final_model = Algo.load(work / "best.zip", device="cpu")
     return {"model": final_model, "curve": curve, "wall_s": wall, "env_steps": todo * steps_per_ep,
             "resumed_from": resumed_from, "done": len(curve) >= cfg.episodes, "env": env, "evals": evals,
-            "selected": selected}
+            "selected": selected, "checkpoint_files": sorted(str(p) for p in work.glob("eval-after-*.zip"))}
 
 
 def _deterministic_episode(model, env, soc0_frac):
@@ -407,6 +411,9 @@ def save_agent(result, cfg: TrainConfig, plant_handle, target_dir, *, extra=None
         result["model"].save(tmp / "model.zip")
         (tmp / "learning_curve.json").write_text(json.dumps(result["curve"], indent=1))
         (tmp / "evaluations.json").write_text(json.dumps(result.get("evals", []), indent=1))
+        for f in result.get("checkpoint_files", []):
+            (tmp / "checkpoints").mkdir(exist_ok=True)
+            shutil.copyfile(f, tmp / "checkpoints" / Path(f).name.replace("eval-", ""))
         env = result["env"].unwrapped
         man = {"algo": cfg.algo, "kind": "agent", "strategy": cfg.strategy, "config": asdict(cfg), "plant": plant_handle.identity(),
                "observation_dim": int(env.observation_space.shape[0]),

@@ -85,3 +85,10 @@ def test_validation_cycle_scores_recorded_and_selected(cycles, tmp_path):
     assert r["selected"] == best
     man = save_agent(r, cfg, _handle(), tmp_path / "agent" / "v1")
     assert "validation cycles" in man["selection"]
+    assert not (tmp_path / "agent" / "v1" / "checkpoints").exists()
+    # --keep-checkpoints: every evaluated policy is kept, and the selected one is among them
+    cfg2 = _cfg(cycles[0], episodes=3, val_cycles=[cycles[1]], keep_checkpoints=True)
+    r2 = train(cfg2, _handle(), work_dir=tmp_path / "v2")
+    save_agent(r2, cfg2, _handle(), tmp_path / "agent2" / "v1")
+    kept = sorted(p.name for p in (tmp_path / "agent2" / "v1" / "checkpoints").iterdir())
+    assert kept == ["after-1.zip", "after-2.zip", "after-3.zip"]
