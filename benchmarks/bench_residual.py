@@ -12,6 +12,9 @@
    plant step, Eq. 15 literally). The LSTM weights for
    the speed test are fitted here on random data (speed does not depend on the weights). Goal:
    batched LSTM plant >= 1/3 of the physics-only plant's speed.
+3. ``--plant NAME``: the same measurement for a plant artifact as written (e.g. ``hybrid`` from
+   ``phevcal fit-residual --model lstm``: its own models, sensor lag and domain guard) against the
+   physics-only plant of its own vehicle, same run.
 """
 
 from __future__ import annotations
@@ -96,6 +99,29 @@ def stepping(steps: int) -> dict:
     return out
 
 
+def artifact_stepping(ref: str, steps: int) -> dict:
+    from phevcal.cycles import load_cycle
+    from phevcal.physics.plant import PhysicsPlant
+    from phevcal.plant import load_plant
+
+    cyc = load_cycle("wltc")
+    v = cyc.speed_mps[:steps]
+    a = np.gradient(v)
+    out = {}
+    for B in (None, 64):
+        hyb = load_plant(ref, batch=B)
+        phys = PhysicsPlant(hyb.physics.veh, dt_s=hyb.dt_s, **({} if B is None else {"batch": B}))
+        _run(hyb, v[:20], a[:20], B)
+        _run(phys, v[:20], a[:20], B)
+        p_s, h_s = _run(phys, v, a, B), _run(hyb, v, a, B)
+        out["single" if B is None else "batch64"] = {"physics_steps_per_s": round(p_s, 1),
+                                                     "plant_steps_per_s": round(h_s, 1),
+                                                     "ratio_vs_physics": round(h_s / p_s, 3)}
+    out["plant"] = hyb.ref
+    out["residuals"] = {t: m.spec()["family"] for t, m in hyb.residuals.items()}
+    return out
+
+
 def fit_times(dataset: str) -> dict:
     from phevcal.errors import PhevcalError
     from phevcal.features import select_features
@@ -128,9 +154,12 @@ def main(argv=None):
     ap.add_argument("--dataset", default="sample")
     ap.add_argument("--steps", type=int, default=600, help="WLTC steps per stepping measurement")
     ap.add_argument("--skip-fit", action="store_true")
+    ap.add_argument("--plant", default=None, help="also measure this plant artifact (NAME[@vN])")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     res = {"stepping": stepping(a.steps)}
+    if a.plant:
+        res["artifact"] = artifact_stepping(a.plant, a.steps)
     if not a.skip_fit:
         res["fit"] = fit_times(a.dataset)
     if a.json:
@@ -138,6 +167,8 @@ def main(argv=None):
     else:
         for k, r in res["stepping"].items():
             print(f"stepping {k}: {r}")
+        if "artifact" in res:
+            print(f"plant {res['artifact']['plant']}: {json.dumps(res['artifact'])}")
         print(f"fit: {json.dumps(res.get('fit'))}")
     return 0
 

@@ -93,7 +93,8 @@ class HybridPlant:
             out["coolant_sensor_c"] = float(self._sensed[0]) if self.batch is None else self._sensed.copy()
         if not self.residuals:
             return out
-        out = dict(out)
+        if not self._sensor:
+            out = dict(out)  # (with a sensor it is a copy already)
         out[COOLANT_MODEL] = out["coolant_temp_c"]  # the physics coolant state (replay's name for it)
         if not getattr(self, "_checked", False):
             self._check_features(out)

@@ -1,10 +1,12 @@
 """Compiled (numba) one-step kernels for streaming RNN/LSTM inference inside the plant.
 
-Same arithmetic as the numpy path of ``_TorchResidual.stream_step`` (tested equal to 1e-7); one call
-per plant step for all B plants, without numpy's per-operation overhead. tanh and the sigmoid go
+Same arithmetic as the numpy path of ``_TorchResidual.stream_step``, in float32 (the precision the
+torch weights were trained in; tested equal to the float64 numpy path to 1e-5); one call per plant
+step for all B plants, without numpy's per-operation overhead. Every array passed is float32. tanh and the sigmoid go
 through one exp each (libm's tanh cost more than all the rest); from 8 plants on, the two products
 of the gate pre-activations are BLAS calls over the batch. Batched over 64 plants this took the LSTM
-plant from 0.29x to 0.41x the physics-only plant's speed (bench_residual, same run).
+plant from 0.29x to 0.41x the physics-only plant's speed (bench_residual, same run, loaded
+machine); float32 (BLAS sgemm, expf) took it further (see phevcal/residual/README.md).
 """
 
 from __future__ import annotations
@@ -20,16 +22,20 @@ except Exception:  # pragma: no cover
     HAVE_NUMBA = False
 
 
+_F = np.float32  # the kernel runs in float32: the precision the torch weights were trained in
+_ONE, _TWO, _LIM_T, _LIM_S = _F(1.0), _F(2.0), _F(20.0), _F(40.0)
+
+
 def _tanh(x):
     """tanh through one exp (exact identity; cheaper than libm's tanh). Clamped: |x| > 20 is +-1
-    to double precision, and no exp overflows (fastmath assumes no infinities)."""
-    x = min(max(x, -20.0), 20.0)
-    return 2.0 / (1.0 + math.exp(-2.0 * x)) - 1.0
+    to float precision, and no exp overflows (fastmath assumes no infinities)."""
+    x = min(max(x, -_LIM_T), _LIM_T)
+    return _TWO / (_ONE + math.exp(-_TWO * x)) - _ONE
 
 
 def _sigmoid(x):
-    x = min(max(x, -40.0), 40.0)
-    return 1.0 / (1.0 + math.exp(-x))
+    x = min(max(x, -_LIM_S), _LIM_S)
+    return _ONE / (_ONE + math.exp(-x))
 
 
 def _pre(a, x_mean, x_std, w_in, b_in, w_ih, w_hh, b, h):
@@ -38,15 +44,16 @@ def _pre(a, x_mean, x_std, w_in, b_in, w_ih, w_hh, b, h):
     Batched (B >= 8): two BLAS products over the whole batch; else row by row."""
     B, C = a.shape
     G = w_ih.shape[1]
-    Z = np.empty((B, w_in.shape[1]))
+    N = w_in.shape[1]
+    Z = np.empty((B, N), dtype=np.float32)
     for bi in range(B):
-        for j in range(w_in.shape[1]):
+        for j in range(N):
             Z[bi, j] = b_in[j]
         for k in range(C):
             xk = (a[bi, k] - x_mean[k]) / x_std[k]
-            for j in range(w_in.shape[1]):
+            for j in range(N):
                 Z[bi, j] += xk * w_in[k, j]
-        for j in range(w_in.shape[1]):
+        for j in range(N):
             Z[bi, j] = _tanh(Z[bi, j])
     if B >= 8:
         g = np.dot(Z, w_ih) + np.dot(h, w_hh)
@@ -54,7 +61,7 @@ def _pre(a, x_mean, x_std, w_in, b_in, w_ih, w_hh, b, h):
             for j in range(G):
                 g[bi, j] += b[j]
         return g
-    g = np.empty((B, G))
+    g = np.empty((B, G), dtype=np.float32)
     for bi in range(B):
         for j in range(G):
             g[bi, j] = b[j]

@@ -518,24 +518,38 @@ class _TorchResidual(_ResidualEstimator):
             out, _ = self.net_.seq(torch.as_tensor(self._xs(np.asarray(A, float))[None], dtype=torch.float32))
         return out.numpy()[0].astype(np.float64) * self.y_std_ + self.y_mean_
 
+    def _compiled(self) -> bool:
+        from phevcal.residual import _kernel
+        return _kernel.HAVE_NUMBA and not getattr(self, "_force_numpy", False)
+
+    def _np_weights32(self):
+        base = self._np_weights()  # rebuilt whenever the weights change (fit resets _np_cache)
+        w = getattr(self, "_np_cache32", None)
+        if w is None or w[0] is not self._np_cache:
+            w = (self._np_cache,) + tuple(np.ascontiguousarray(x, dtype=np.float32) for x in
+                                          (self.x_mean_, self.x_std_) + tuple(base))
+            self._np_cache32 = w
+        return w[1:]
+
     def stream_state(self, batch: int) -> dict:
         H = int(self.hidden_size)
-        return {"h": np.zeros((batch, H)), "c": np.zeros((batch, H))}
+        dt = np.float32 if self._compiled() else np.float64  # the compiled kernel runs in float32
+        return {"h": np.zeros((batch, H), dt), "c": np.zeros((batch, H), dt)}
 
     def stream_step(self, state: dict, a) -> np.ndarray:
         """One recurrent step for B streams: a (B, C) raw inputs -> outputs (B,); updates state.
 
-        Uses the compiled kernel (phevcal.residual._kernel, fastmath) when numba is there, else numpy;
-        they agree to ~1e-7 (tested).
+        Uses the compiled kernel (phevcal.residual._kernel, fastmath, float32 -- the state then is
+        float32) when numba is there, else numpy (float64); they agree to ~1e-5 (tested).
         """
         from phevcal.residual import _kernel
-        if _kernel.HAVE_NUMBA and not getattr(self, "_force_numpy", False):
-            w_in, b_in, w_ih, w_hh, b, w_out, b_out = self._np_weights()
-            a = np.ascontiguousarray(a, dtype=np.float64)
-            y = np.empty(a.shape[0])
+        if self._compiled() and state["h"].dtype == np.float32:
+            xm, xs, w_in, b_in, w_ih, w_hh, b, w_out, b_out = self._np_weights32()
+            a32 = np.ascontiguousarray(a, dtype=np.float32)
+            y = np.empty(a32.shape[0], np.float32)
             fn = _kernel.lstm_step if self.cell == "lstm" else _kernel.rnn_step
-            fn(a, self.x_mean_, self.x_std_, w_in, b_in, w_ih, w_hh, b, w_out, b_out, state["h"], state["c"], y)
-            return y * self.y_std_ + self.y_mean_
+            fn(a32, xm, xs, w_in, b_in, w_ih, w_hh, b, w_out, b_out, state["h"], state["c"], y)
+            return y.astype(np.float64) * self.y_std_ + self.y_mean_
         return self._stream_step_np(state, a)
 
     def _stream_step_np(self, state: dict, a) -> np.ndarray:

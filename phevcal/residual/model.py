@@ -194,23 +194,29 @@ class ResidualStepper:
 
     def reset(self):
         self.buf.reset()
+        F = len(self.model.features)
         if self.stream:
             self.state = self.model.estimator.stream_state(self.B)
-            self.last = np.zeros(self.B)
+            self.a = np.zeros((self.B, F + 1))  # [X(n), Y(n-1)]: the last column is the fed-back output
+        d = self.model.domain_
+        self._lo = np.asarray(d["lo"], float) if d else None
+        self._hi = np.asarray(d["hi"], float) if d else None
 
     def step(self, x, gate=None) -> np.ndarray:
+        m = self.model
         if self.stream:
-            x = np.asarray(x, dtype=np.float64).reshape(self.B, -1)
-            y = self.model.estimator.stream_step(self.state, np.concatenate([x, self.last[:, None]], axis=1))
+            a = self.a
+            a[:, :-1] = np.asarray(x, dtype=np.float64).reshape(self.B, -1)
+            y = m.estimator.stream_step(self.state, a)
         else:
-            y = self.model.estimator._predict_fast(self.buf.push(x))
-        if self.model.gated and gate is not None:
+            y = m.estimator._predict_fast(self.buf.push(x))
+        if m.gated and gate is not None:
             y = np.where(np.asarray(gate, bool).reshape(-1), y, 0.0)
-        if self.model.guard:
-            y = np.where(self.model.inside(x), y, 0.0)
-        seen = y if self.model.use_history else np.zeros_like(y)
+        if m.guard and self._lo is not None:
+            xx = self.a[:, :-1] if self.stream else np.asarray(x, float).reshape(self.B, -1)
+            y = np.where(np.all((xx >= self._lo) & (xx <= self._hi), axis=1), y, 0.0)
         if self.stream:
-            self.last = seen.copy()
+            self.a[:, -1] = y if m.use_history else 0.0
         else:
-            self.buf.record(seen)
+            self.buf.record(y if m.use_history else np.zeros_like(y))
         return y

@@ -177,5 +177,7 @@ def test_compiled_stream_step_equals_numpy(family, batch):
     for _ in range(3):
         y1 = est.stream_step(s1, a)
         y2 = est._stream_step_np(s2, a)
-        np.testing.assert_allclose(y1, y2, rtol=1e-7, atol=1e-9)  # fastmath reorders sums
-        np.testing.assert_allclose(s1["h"], s2["h"], rtol=1e-7, atol=1e-9)
+        # the compiled kernel runs in float32 (the weights' own precision), numpy in float64
+        assert s1["h"].dtype == np.float32
+        np.testing.assert_allclose(y1, y2, rtol=1e-5, atol=1e-5 * max(1.0, float(np.abs(y2).max())))
+        np.testing.assert_allclose(s1["h"], s2["h"], rtol=1e-5, atol=1e-6)
