@@ -28,6 +28,25 @@ def _human(r):
     typer.echo(f"wrote plant {p['name']}@{p['version']} (calibrated physics, no residual models)")
 
 
+def thermal_paths(spec: str | None):
+    """``--thermal-params``: None -> the default thermal group; 'a,b' -> those; '+a,+b' -> default plus."""
+    from phevcal.calibrate.thermal import BOUNDS, PATHS
+    from phevcal.errors import PhevcalError
+
+    if not spec:
+        return None
+    names = [x.strip() for x in spec.split(",") if x.strip()]
+    add = all(n.startswith("+") for n in names)
+    paths = [n.lstrip("+") if n.lstrip("+").startswith("engine.thermal.") else f"engine.thermal.{n.lstrip('+')}"
+             for n in names]
+    bad = [p for p in paths if p not in BOUNDS]
+    if bad or (not add and any(n.startswith("+") for n in names)):
+        raise PhevcalError(f"--thermal-params: cannot fit {bad or spec}", channel="--thermal-params",
+                           fix=f"use names from {', '.join(p.split('.')[-1] for p in BOUNDS)}, all with or all "
+                               "without a leading '+'")
+    return list(dict.fromkeys(PATHS + paths)) if add else paths
+
+
 @handle_errors
 def command(
     dataset: str = typer.Option(..., "--dataset", help="dataset NAME, NAME@VERSION or path"),
@@ -36,6 +55,15 @@ def command(
     split: str = typer.Option(None, "--split", help="e.g. 'train=nedc;validation=udds,hwfet,us06;test=wltc'"),
     name: str = typer.Option(None, "--name", help="plant to write (default <dataset>-calibrated)"),
     dt_s: float = typer.Option(1.0, "--dt-s"),
+    plant: str = typer.Option(None, "--plant", help="start from this plant's physics and declared effects "
+                              "instead of --vehicle (e.g. what 'phevcal diagnose' wrote): the thermal group "
+                              "is simulated with the effects' fuel and heat; the plant written keeps them"),
+    sensor: str = typer.Option("after", "--sensor", help="coolant sensor lag: 'after' the thermal group "
+                               "(thermal parameters held) or 'joint' (fitted with them)"),
+    thermal_params: str = typer.Option(None, "--thermal-params", help="comma list of engine.thermal fields the "
+                                       "thermal group fits (default mass_kg, radiator_ua_kw_per_k, "
+                                       "convection_ua_kw_per_k, exhaust_heat_frac); '+name' adds to the default, "
+                                       "e.g. '+thermostat_open_c'"),
     as_json: bool = JSON_OPT,
 ):
     """Fit the physics parameters to a dataset."""
@@ -49,7 +77,17 @@ def command(
     from phevcal.vehicles import VehicleParams, load_vehicle
 
     ds = load_dataset(dataset)
-    veh = load_vehicle(vehicle)
+    if sensor not in ("after", "joint"):
+        raise PhevcalError(f"unknown --sensor '{sensor}'", channel="--sensor", fix="use after or joint")
+    effects, base_ref = [], None
+    if plant:
+        from phevcal.plant.artifact import plant_vehicle, read_plant
+        pinfo = read_plant(plant)
+        veh, effects = plant_vehicle(pinfo), list(pinfo["effects"])
+        base_ref = f"{pinfo['manifest']['name']}@{pinfo['manifest']['version']}"
+        log(f"physics from plant {base_ref} ({len(effects)} declared effect(s))")
+    else:
+        veh = load_vehicle(vehicle)
     smap = parse_split(split)
     frames = {tid: to_step(ds.frame(tid), dt_s) for tid in ds.tests}
     splits = {tid: smap.get(cycle_of(ds, tid) or "") for tid in ds.tests}
@@ -61,24 +99,28 @@ def command(
     gl = [g.strip() for g in groups.split(",")] if groups else None
     vdict = veh.to_dict()
     static = [g for g in (gl or list(GROUPS) + ["thermal"]) if g != "thermal"]
+    # (an empty list would mean "all groups" to calibrate(): --groups thermal fits the thermal group only)
     cal = calibrate(vdict["spec"], [frames[t] for t in train], [frames[t] for t in held], groups=static,
-                    engine_map=veh.engine_map, progress=log)
+                    engine_map=veh.engine_map, progress=log) if static else {"groups": [], "skipped": [],
+                                                                            "parameters": {}}
     if gl is None or "thermal" in gl:
         veh_stage = VehicleParams.from_dict(apply_calibration(vdict, cal))
-        th = calibrate_thermal(veh_stage, ds, train, held, frames, dt_s=dt_s, progress=log)
+        th = calibrate_thermal(veh_stage, ds, train, held, frames, dt_s=dt_s, progress=log, effects=effects,
+                               joint_sensor=sensor == "joint", paths=thermal_paths(thermal_params))
         if th.get("skipped"):
             cal["skipped"].append(th["skipped"])
         else:
             cal["groups"].append(th)
             cal["parameters"].update(th["parameters"])
-            # the coolant sensor lag, with the thermal parameters just fitted held
-            veh_th = VehicleParams.from_dict(apply_calibration(vdict, cal))
-            sen = calibrate_sensor(veh_th, ds, train, held, frames, dt_s=dt_s, progress=log)
-            if sen.get("skipped"):
-                cal["skipped"].append(sen["skipped"])
-            else:
-                cal["groups"].append(sen)
-                cal["parameters"].update(sen["parameters"])
+            if sensor == "after":
+                # the coolant sensor lag, with the thermal parameters just fitted held
+                veh_th = VehicleParams.from_dict(apply_calibration(vdict, cal))
+                sen = calibrate_sensor(veh_th, ds, train, held, frames, dt_s=dt_s, progress=log, effects=effects)
+                if sen.get("skipped"):
+                    cal["skipped"].append(sen["skipped"])
+                else:
+                    cal["groups"].append(sen)
+                    cal["parameters"].update(sen["parameters"])
     if not cal["groups"]:
         why = "; ".join(f"{x['group']}: {x['reason']}" for x in cal["skipped"])
         raise PhevcalError(f"no parameter group is identifiable from these logs ({why})", file=ds.path,
@@ -89,17 +131,21 @@ def command(
     except PhevcalError as e:
         raise PhevcalError(f"the calibrated parameters are not a valid vehicle: {e.message}", channel=e.channel,
                            fix="calibrate fewer groups (--groups) or check the logs") from None
-    record = {"dataset": ds.ref, "dataset_hash": ds.hash, "vehicle": vehicle, "train_tests": train,
+    record = {"dataset": ds.ref, "dataset_hash": ds.hash, "vehicle": vehicle if not plant else None,
+              "base_plant": base_ref, "sensor": sensor, "effects": [e.get("name") for e in effects],
+              "train_tests": train,
               "held_out_tests": held, "dt_s": dt_s, **cal,
               "method": "scipy.optimize.least_squares (trf); std_err from s^2 (J^T J)^-1 at the optimum"}
     pname = name or f"{ds.name}-calibrated"
     with Store() as st:
         rid = st.start_run("calibrate", {"dataset": ds.ref, "vehicle": vehicle, "groups": gl, "split": split,
-                                         "dt_s": dt_s}, sys.argv)
+                                         "dt_s": dt_s, "plant": plant, "sensor": sensor}, sys.argv)
         try:
-            plant = save_plant(pname, applied, calibration=record, dt_s=dt_s,
-                               lineage={"dataset": ds.ref, "dataset_hash": ds.hash, "calibrate_run": rid,
-                                        "vehicle": vehicle, "kind": "calibrated physics"})
+            lin = {"dataset": ds.ref, "dataset_hash": ds.hash, "calibrate_run": rid,
+                   "vehicle": vehicle, "kind": "calibrated physics"}
+            if plant:
+                lin.update(vehicle=None, base_plant=base_ref, base_plant_hash=pinfo["manifest"].get("content_hash"))
+            plant_out = save_plant(pname, applied, effects=effects, calibration=record, dt_s=dt_s, lineage=lin)
             for g in cal["groups"]:
                 for when in ("before", "after"):
                     for part in ("train", "held_out"):
@@ -108,12 +154,12 @@ def command(
                             st.log_metric(rid, f"{g['group']}.{part}.rmse_{when}", e["rmse"])
                 for p, rec in g["parameters"].items():
                     st.log_metric(rid, f"param.{p}", rec["value"])
-            st.log_artifact(rid, "plant", plant["path"], plant["content_hash"])
+            st.log_artifact(rid, "plant", plant_out["path"], plant_out["content_hash"])
             st.add_lineage(rid, ds.hash, ds.path, "dataset")
             st.finish_run(rid, "finished")
         except BaseException as e:
             st.finish_run(rid, "failed", error=f"{type(e).__name__}: {e}"[:2000])
             raise
-    record["plant"] = {"name": plant["name"], "version": plant["version"], "path": plant["path"]}
+    record["plant"] = {"name": plant_out["name"], "version": plant_out["version"], "path": plant_out["path"]}
     record["run_id"] = rid
     emit(record, as_json, _human)
