@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from phevcal.diagnose.residuals import TARGETS, TargetData, error_metrics, smooth, structure
+from phevcal.diagnose.residuals import TARGETS, TargetData, error_metrics, structure
 from phevcal.diagnose.search import (SearchConfig, _get, _param_paths, complexity, fit_terms, is_interaction,
                                      profile_ci, search)
 from phevcal.diagnose.statement import coef_unit, name_for, statement_for
@@ -42,11 +42,11 @@ def _with_residual(td: TargetData, extra: list[DeclaredEffect]) -> TargetData:
         g = f.copy()
         if extra:
             data = {c: g[c].to_numpy(dtype=float) for c in g.columns if g[c].dtype.kind in "fiub"}
-            add = smooth(sum(e.series(data, td.dt_s) for e in extra), td.smooth_w)
+            add = td.filt(sum(e.series(data, td.dt_s) for e in extra))
             g["residual"] = g["residual"].to_numpy(dtype=float) + add
         frames[t] = g
     return TargetData(td.target, frames, td.dt_s, td.exclude, td.error_unit, list(td.fit_tests),
-                      list(td.heldout_tests), td.model_outputs, td.no_rate, td.smooth_w)
+                      list(td.heldout_tests), td.model_outputs, td.no_rate, td.smooth_w, td.sensor_tau_s)
 
 
 def _subtract(td: TargetData, specs: list[dict], coefs: np.ndarray) -> TargetData:
@@ -55,8 +55,8 @@ def _subtract(td: TargetData, specs: list[dict], coefs: np.ndarray) -> TargetDat
     out = _with_residual(td, [])
     for t, g in out.frames.items():
         data = {c: g[c].to_numpy(dtype=float) for c in g.columns if g[c].dtype.kind in "fiub"}
-        ser = smooth(sum((float(c) * _series(s, data, td.dt_s, len(g)) for s, c in zip(specs, coefs)),
-                         np.zeros(len(g))), td.smooth_w)
+        ser = td.filt(sum((float(c) * _series(s, data, td.dt_s, len(g)) for s, c in zip(specs, coefs)),
+                          np.zeros(len(g))))
         g["residual"] = g["residual"].to_numpy(dtype=float) - ser
     return out
 

@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 
 from phevcal.diagnose.library import event_clocks
-from phevcal.diagnose.residuals import TargetData, smooth
+from phevcal.diagnose.residuals import TargetData, sensor_lag, smooth
 from phevcal.errors import PhevcalError
 from phevcal.physics.fuel import averaged
 from phevcal.units import RADPS_PER_RPM
@@ -267,6 +267,23 @@ def _replays(vehicle, prepared, effects, dt_s) -> dict:
     return out
 
 
+def delag_sensor(measured_c, tau_s: float, dt_s: float) -> np.ndarray:
+    """The coolant temperature a first-order sensor of time constant ``tau_s`` was reading.
+
+    The exact inverse of :func:`phevcal.physics.thermal.sensor_step` (the plant's sensor):
+    ``s_k = s_{k-1} + a (T_k - s_{k-1})``, ``a = 1 - exp(-dt/tau)``, so
+    ``T_k = s_{k-1} + (s_k - s_{k-1}) / a``; the first sample is taken as read. ``tau_s <= 0``:
+    the reading itself. It amplifies the measurement noise by about 1/a (~10 for 9 s at 1 s): the
+    coolant diagnosis applies it to the smoothed reading, and only where the model's heat flows are
+    evaluated (their residual is formed on the sensed rate, see ``_coolant``).
+    """
+    s = np.asarray(measured_c, float)
+    if tau_s <= 0 or len(s) < 2:
+        return s.copy()
+    a = 1.0 - np.exp(-float(dt_s) / float(tau_s))
+    return np.r_[s[:1], s[:-1] + (s[1:] - s[:-1]) / a]
+
+
 def _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims) -> TargetData:
     """Heat-flow residual of the coolant balance, and the free-running temperature error."""
     from phevcal.physics import thermal as th_mod
@@ -275,15 +292,22 @@ def _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims) -> TargetData
     lhv = vehicle.engine.mvm.lhv_kj_per_g
     cap = float(th_mod.heat_capacity_kj_per_k(th))
     w = max(1, int(round(SMOOTH_S / dt_s))) | 1
+    tau = float(getattr(th, "coolant_sensor_tau_s", 0.0) or 0.0)
     frames = {}
     for tid, (logged, sig) in prepared.items():
         meas = logged["coolant_temp_c"].to_numpy(float)
         sim = sims[tid]
         g = sig.copy()
+        # With a coolant sensor lag (engine.thermal.coolant_sensor_tau_s > 0) the log reads the
+        # coolant through it: the model's heat flows are evaluated at the coolant the reading implies
+        # (de-lagged after the smoothing, delag_sensor), and compared with the *sensed* rate through
+        # the same lag (TargetData.sensor_tau_s: every basis is lagged alike) -- the sensor's rate is
+        # exactly the lagged heat flow, so no noise is amplified where the residual is formed.
+        coolant = delag_sensor(smooth(meas, w), tau, dt_s) if tau > 0 else meas
         # the log holds the temperature at the end of each step; the step's heat flows act on
         # the temperature at its start (explicit Euler, as the plant): backward difference.
         # The heat residual is smoothed afterwards (TargetData.smooth_w), the same for every basis.
-        t0 = np.r_[meas[:1], meas[:-1]]
+        t0 = np.r_[coolant[:1], coolant[:-1]]
         g["coolant_temp_c"] = t0
         on = g["eng_on"].to_numpy() > 0
         # the plant's waste heat comes from the fuel it burns: m^a plus the fuel effects
@@ -297,12 +321,16 @@ def _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims) -> TargetData
         q_model = cap * np.asarray(th_mod.coolant_temp_dot_c_per_s(
             th, fuel_gps=np.where(on, sim["fuel_a_gps"].to_numpy(float), 0.0), lhv_kj_per_g=lhv,
             eng_power_kw=np.where(on, p_kw, 0.0), coolant_temp_c=t0, ambient_temp_c=amb, extra_kw=heat_eff), float)
-        q_meas = cap * (meas - t0) / dt_s
-        g["residual"] = smooth(q_meas - q_model, w)
+        if tau > 0:
+            q_sensed = cap * np.r_[0.0, np.diff(meas)] / dt_s
+            g["residual"] = smooth(q_sensed, w) - sensor_lag(smooth(q_model, w), tau, dt_s)
+        else:
+            q_meas = cap * (coolant - t0) / dt_s
+            g["residual"] = smooth(q_meas - q_model, w)
         mask = np.ones(len(g))
         mask[0] = 0.0
         g["mask"] = mask
         g["measured"], g["predicted"] = meas, sim["coolant_dynamic_c"].to_numpy(float)
         frames[tid] = g
     return TargetData("coolant", frames, dt_s, exclude=(), error_unit="°C", fit_tests=list(fit),
-                      heldout_tests=list(heldout), no_rate=("coolant_temp_c",), smooth_w=w)
+                      heldout_tests=list(heldout), no_rate=("coolant_temp_c",), smooth_w=w, sensor_tau_s=tau)

@@ -46,6 +46,8 @@ class TargetData:
     no_rate: tuple = ()               # signals whose rate is the target's own measurement (leak)
     smooth_w: int = 1                 # the residual is a centred moving average over this many steps;
                                       # every basis is smoothed the same way (see ``smooth``)
+    sensor_tau_s: float = 0.0         # the residual is seen through a first-order sensor of this time
+                                      # constant (the coolant sensor): every basis is lagged the same way
 
     def __post_init__(self):
         if self.target not in TARGETS:
@@ -66,6 +68,11 @@ class TargetData:
     @property
     def unit(self) -> str:
         return TARGETS[self.target]["unit"]
+
+    def filt(self, x: np.ndarray) -> np.ndarray:
+        """What the residual is made of, applied to a basis (or a model heat flow): the centred
+        smoothing, then the sensor's lag (:func:`sensor_lag`). Columns of a 2-D array are separate."""
+        return sensor_lag(smooth(x, self.smooth_w), self.sensor_tau_s, self.dt_s)
 
     def masked(self, tid: str) -> np.ndarray:
         f = self.frames[tid]
@@ -139,3 +146,20 @@ def smooth(x: np.ndarray, w: int) -> np.ndarray:
         xp = np.r_[np.full(pad, x[0]), x, np.full(pad, x[-1])]
         return np.convolve(xp, np.ones(w) / w, "valid")
     return np.column_stack([smooth(x[:, j], w) for j in range(x.shape[1])])
+
+
+def sensor_lag(x: np.ndarray, tau_s: float, dt_s: float = 1.0) -> np.ndarray:
+    """A series (1-D, or columns of a 2-D array) through a first-order sensor from a zero state:
+    ``y_k = y_{k-1} + a (x_k - y_{k-1})``, ``a = 1 - exp(-dt/tau)``, ``y_{-1} = 0``.
+
+    Why zero: with the plant's sensor (``phevcal.physics.thermal.sensor_step``) reading the coolant
+    from the test's start, the sensed temperature's rate ``C (S_k - S_{k-1}) / dt`` is exactly this
+    lag of the heat flow ``C (T_k - T_{k-1}) / dt``; so a heat-flow term seen in the sensed rate is
+    its basis through this lag. ``tau_s <= 0``: ``x`` unchanged.
+    """
+    x = np.asarray(x, dtype=float)
+    if tau_s <= 0 or x.size == 0:
+        return x.copy() if x.ndim else x
+    a = 1.0 - np.exp(-float(dt_s) / float(tau_s))
+    from scipy.signal import lfilter
+    return lfilter([a], [1.0, -(1.0 - a)], x, axis=0)

@@ -26,7 +26,7 @@ import numpy as np
 
 from phevcal.diagnose.library import (EVENT_CLOCKS, Library, LibraryConfig, available_signals,
                                       build_library, design_matrix, products, relative_base)
-from phevcal.diagnose.residuals import TargetData, lag1_autocorr, smooth
+from phevcal.diagnose.residuals import TargetData, lag1_autocorr
 from phevcal.physics.declared import basis_series, spec_key
 
 Z95 = 1.959963984540054
@@ -161,8 +161,8 @@ def loto_single(mats: dict, ys: dict) -> tuple[np.ndarray, np.ndarray]:
 def _design(td: TargetData, specs: list[dict], tests) -> tuple[dict, dict]:
     frames = {t: td.frames[t] for t in tests}
     full = design_matrix(specs, frames, td.dt_s)
-    if td.smooth_w > 1:
-        full = {t: smooth(x, td.smooth_w) for t, x in full.items()}
+    if td.smooth_w > 1 or td.sensor_tau_s > 0:
+        full = {t: td.filt(x) for t, x in full.items()}
     rows = _fit_rows(td, tests)
     mats = {t: full[t][rows[t]] for t in tests}
     ys = {t: td.frames[t]["residual"].to_numpy(dtype=float)[rows[t]] for t in tests}
@@ -235,7 +235,7 @@ def _vp_sse(spec, td: TargetData, tests):
     bs, ys = [], []
     for t in tests:
         data, m, y = _data(td, t)
-        bs.append(smooth(basis_series(spec, data, td.dt_s, len(m)), td.smooth_w)[m])
+        bs.append(td.filt(basis_series(spec, data, td.dt_s, len(m)))[m])
         ys.append(y)
     b = np.concatenate(bs)
     y = np.concatenate(ys)
