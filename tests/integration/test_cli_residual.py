@@ -194,3 +194,36 @@ def test_calibrate_on_logs_without_engine_channels_is_clear(home):
     r = runner.invoke(app, ["calibrate", "--dataset", "camry", "--split", "train=udds;validation=hwfet;test=us06"])
     assert r.exit_code == 2 and "no parameter group is identifiable" in r.output
     assert (sorted(p.name for p in plants.iterdir()) if plants.exists() else []) == before
+
+
+def test_calibrate_from_a_plant_keeps_its_effects_and_fits_the_lag_jointly(home):
+    """calibrate --plant: starts from a plant's physics and declared effects (what diagnose writes),
+    --groups thermal fits the thermal group only, --sensor joint puts the sensor lag inside it, and
+    the plant written keeps the effects with lineage to the base plant; a bad --sensor writes nothing."""
+    from phevcal.physics.declared import DeclaredEffect, Term
+    from phevcal.plant import save_plant
+    from phevcal.plant.artifact import read_plant
+    from phevcal.vehicles import load_vehicle
+
+    eff = DeclaredEffect("post_start", "fuel_rate_gps",
+                         terms=[Term("t_since_engine_start_s", "exp_decay", {"tau_s": 15.0}, coef=0.35)])
+    base = save_plant("with-eff", load_vehicle("paper_phev"), effects=[eff])
+    cal = _json("calibrate", "--dataset", "toy", "--split", _split(), "--plant", f"with-eff@{base['version']}",
+                "--groups", "thermal", "--sensor", "joint", "--thermal-params", "+thermostat_open_c",
+                "--name", "cal-eff", "--json")
+    assert [g["group"] for g in cal["groups"]] == ["thermal"]
+    fitted = set(cal["groups"][0]["parameters"])
+    assert {"engine.thermal.coolant_sensor_tau_s", "engine.thermal.thermostat_open_c",
+            "engine.thermal.mass_kg"} <= fitted
+    assert cal["base_plant"] == f"with-eff@{base['version']}" and cal["effects"] == ["post_start"]
+    info = read_plant(f"cal-eff@{cal['plant']['version']}")
+    assert [e["name"] for e in info["effects"]] == ["post_start"]
+    assert info["lineage"]["base_plant"] == f"with-eff@{base['version']}"
+    tau = info["vehicle"]["spec"]["engine"]["thermal"]["coolant_sensor_tau_s"]
+    assert tau == pytest.approx(cal["parameters"]["engine.thermal.coolant_sensor_tau_s"]["value"]) and tau > 0
+    plants = Path(os.environ["PHEVCAL_HOME"]) / "plants" / "cal-eff"
+    before = sorted(p.name for p in plants.iterdir())
+    r = runner.invoke(app, ["calibrate", "--dataset", "toy", "--split", _split(), "--plant", "with-eff",
+                            "--sensor", "sideways", "--name", "cal-eff"])
+    assert r.exit_code == 2 and "--sensor" in r.output
+    assert sorted(p.name for p in plants.iterdir()) == before
