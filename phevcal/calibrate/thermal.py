@@ -161,6 +161,9 @@ def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=No
         core.BOUNDS.update(saved)
     if SENSOR_PATH in fit_paths:
         res["parameters"][SENSOR_PATH]["nominal"] = tau0
+        if tau0 <= 0:  # the start was 5 s (inside the bounds); "before" is the model without a lag
+            th_nom = [tau0 if p == SENSOR_PATH else v for p, v in zip(fit_paths, theta0)]
+            res["error_before"] = {"train": _err(fun(th_nom, tr)), "held_out": _err(fun(th_nom, ho)) if ho else None}
     if effects:
         res["effects"] = [getattr(e, "name", None) or (e.get("name") if isinstance(e, dict) else repr(e))
                           for e in effects]

@@ -62,6 +62,9 @@ def test_declared_effects_and_joint_lag_recover_mass_and_lag():
     # no effects, no joint lag: the same numbers as before this option existed (nothing extra added)
     plain = calibrate_thermal(start, _DS(), ["a"], [], frames, paths=[MASS])
     assert TAU not in plain["parameters"] and "effects" not in plain
+    # "before" of the joint fit is the start model without a lag (not the 5 s the optimiser starts at)
+    seq = calibrate_thermal(start, _DS(), ["a"], [], frames, paths=[MASS], effects=[eff.to_dict()])
+    assert with_eff["error_before"]["train"]["rmse"] == pytest.approx(seq["error_before"]["train"]["rmse"], rel=1e-12)
 
 
 def test_thermal_params_option():
