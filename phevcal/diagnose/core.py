@@ -33,6 +33,9 @@ class DiagnoseConfig:
     max_effects: int = 6
     targets: tuple = ("fuel", "coolant", "electrical")
     swap_passes: int = 2
+    # targets whose residual is the rate of a state (the coolant heat flow): a term is kept only if
+    # the free-running error of that state (measured vs predicted, pooled over the fit tests) falls
+    free_run_guard: tuple = ("coolant",)
 
 
 def _with_residual(td: TargetData, extra: list[DeclaredEffect]) -> TargetData:
@@ -98,6 +101,26 @@ def _errors(tds: dict, stage: str) -> list[dict]:
             out.append({"target": target, "test": t, "split": "held_out" if t in td.heldout_tests else "fit",
                         "stage": stage, "model": "physics", "unit": td.error_unit, **m})
     return out
+
+
+def _fit_mae(td: TargetData) -> float:
+    """Free-running error (measured vs predicted, in the error unit) pooled over the fit tests."""
+    parts = []
+    for t in td.fit_tests:
+        f = td.frames[t]
+        if "measured" in f.columns and "predicted" in f.columns:
+            e = np.abs(f["measured"].to_numpy(dtype=float) - f["predicted"].to_numpy(dtype=float))
+            parts.append(e[np.isfinite(e)])
+    return float(np.mean(np.concatenate(parts))) if parts and sum(len(p) for p in parts) else float("nan")
+
+
+def _guard_ok(target: str, td_old: TargetData, td_new: TargetData, cfg: DiagnoseConfig) -> tuple[bool, str]:
+    if target not in cfg.free_run_guard:
+        return True, ""
+    a, b = _fit_mae(td_old), _fit_mae(td_new)
+    if not (np.isfinite(a) and np.isfinite(b)) or b < a:
+        return True, ""
+    return False, f"free-running {target} MAE on the fit tests would rise {a:.4g} -> {b:.4g} {td_old.error_unit}"
 
 
 def _fit_target(target: str, items: list[dict], td0: TargetData, cfg: DiagnoseConfig, n_fit: int):
@@ -265,9 +288,19 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
             say(f"[diagnose] {target}: {cand.label} rejected, its coefficient's interval includes zero")
             exhausted.add(target)
             continue
+        prev = found[target]
         found[target] = items
+        tds_new = {k: v for k, v in evaluate(current_effects()).items() if k in cfg.targets}
+        ok, why = _guard_ok(target, tds[target], tds_new[target], cfg)
+        if not ok:
+            found[target] = prev
+            say(f"[diagnose] {target}: {cand.label} rejected, {why}")
+            history.append({"iteration": it_no + 1, "target": target, "rejected": items[-1]["effect"].name,
+                            "heldout_gain": cand.gain, "why": why})
+            exhausted.add(target)
+            continue
+        tds = tds_new
         say(f"[diagnose] added: {items[-1]['effect'].statement}")
-        tds = {k: v for k, v in evaluate(current_effects()).items() if k in cfg.targets}
         history.append({"iteration": it_no + 1, "target": target, "added": items[-1]["effect"].name,
                         "heldout_gain": cand.gain, "errors": _errors(tds, f"after_{it_no + 1}")})
     # swap pass
@@ -297,11 +330,18 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
                 items = _fit_target(target, trial, td0, cfg, len(td.fit_tests))
                 if items is None:
                     continue
+                prev = found[target]
+                found[target] = items
+                tds_new = {k: v for k, v in evaluate(current_effects()).items() if k in cfg.targets}
+                ok, why = _guard_ok(target, tds[target], tds_new[target], cfg)
+                if not ok:
+                    found[target] = prev
+                    say(f"[diagnose] swap {target}: {new.label} not taken, {why}")
+                    continue
                 say(f"[diagnose] swap {target}: {old['effect'].name} -> {items[-1]['effect'].statement}")
                 history.append({"iteration": len(history) + 1, "target": target, "swapped_out": old["effect"].name,
                                 "added": items[-1]["effect"].name, "heldout_gain": new.gain})
-                found[target] = items
-                tds = {k: v for k, v in evaluate(current_effects()).items() if k in cfg.targets}
+                tds = tds_new
                 history[-1]["errors"] = _errors(tds, f"after_{len(history)}")
                 changed = True
             if not changed:

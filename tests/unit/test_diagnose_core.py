@@ -158,3 +158,36 @@ def test_coefficient_units_and_statement():
     th = Term("coolant_temp_c", "hinge_above", {"knot": 88.0}, coef=-1.8, ci_low=-2.0, ci_high=-1.6, unit="kW/°C")
     assert "thermostat-like" in statement_for("coolant_heat_kw", th, ["few tests"])
     assert "Weak evidence: few tests" in statement_for("coolant_heat_kw", th, ["few tests"])
+
+
+def test_free_run_guard_rejects_a_term_that_worsens_the_state():
+    """A coolant term that explains the heat-flow residual but makes the free-running temperature
+    worse on the fit tests is not kept (DiagnoseConfig.free_run_guard); without the guard it is."""
+    from phevcal.diagnose.core import DiagnoseConfig
+
+    tests = _tests()
+    rng = np.random.default_rng(2)
+    noises = {tid: rng.normal(0, 0.05, len(f)) for tid, f in tests.items()}
+
+    def evaluate(effects):
+        frames = {}
+        for tid, f in tests.items():
+            data = {c: f[c].to_numpy() for c in f.columns}
+            add = sum((e.series(data) for e in effects), np.zeros(len(f)))
+            g = f.copy()
+            g["residual"] = 0.2 + noises[tid] - add
+            g["mask"] = np.ones(len(f))
+            # the state this "model" predicts drifts with whatever is added (integrated), so
+            # the term that fits the rate residual makes the free-running state worse
+            g["measured"] = f["coolant_temp_c"].to_numpy()
+            g["predicted"] = g["measured"] + 0.5 + np.cumsum(add) * 0.05
+            frames[tid] = g
+        ids = list(tests)
+        return {"coolant": TargetData("coolant", frames, 1.0, error_unit="°C", fit_tests=ids[:-1],
+                                      heldout_tests=ids[-1:])}
+
+    off = diagnose(evaluate, cfg=DiagnoseConfig(targets=("coolant",), free_run_guard=()))
+    assert [e.terms[0].form for e in off["effects"]] == ["constant"]
+    on = diagnose(evaluate, cfg=DiagnoseConfig(targets=("coolant",)))
+    assert on["effects"] == []
+    assert on["history"][0]["rejected"] and "would rise" in on["history"][0]["why"]
