@@ -19,12 +19,21 @@ def _f(x, fmt):
     return "–" if x is None else format(x, fmt)
 
 
-def trainings(out: Path) -> None:
-    for p in sorted(out.glob("train-*.json")):
+def _training_files(out: Path) -> list:
+    """train-agent outputs (train-*.json, p7-*.json) that are complete JSON with an 'agents' list."""
+    files = []
+    for p in sorted(out.glob("train-*.json")) + sorted(out.glob("p7-*.json")):
         try:
-            d = json.loads(p.read_text())
+            if "agents" in json.loads(p.read_text()):
+                files.append(p)
         except json.JSONDecodeError:
             continue
+    return files
+
+
+def trainings(out: Path) -> None:
+    for p in _training_files(out):
+        d = json.loads(p.read_text())
         wall = (out / (p.stem + ".wall_s"))
         print(f"\n### {p.stem}  (command wall time {wall.read_text().strip() if wall.exists() else '?'} s)\n")
         print("| agent | algo | episodes | train wall s | env steps | kept after ep. | val corrected L/100 km | "
@@ -38,6 +47,20 @@ def trainings(out: Path) -> None:
             print(f"| {a['name']} | {a['config'].get('algo', 'td3')} | {a['episodes']} | {a['train_wall_s']:.0f} | "
                   f"{a['env_steps']} | {sel.get('after_episode', '–')} | "
                   f"{_f(sel.get('val_corrected_l_per_100km'), '.3f')} | {_f(sel.get('val_max_soc_dev_frac'), '.4f')} | {ev} |")
+
+
+def curves(out: Path, block: int = 16) -> None:
+    """Fig. 16 in numbers: mean training-episode return per block of `block` episodes (one lockstep round)."""
+    print(f"\n### learning curves: mean training return per {block} episodes\n")
+    print("| agent | algo | " + " | ".join(f"ep {i * block + 1}-{(i + 1) * block}" for i in range(8)) + " |")
+    print("|---|---|" + "---|" * 8)
+    for p in _training_files(out):
+        d = json.loads(p.read_text())
+        for a in d["agents"]:
+            r = [c["return"] for c in a["curve"]]
+            blocks = [statistics.mean(r[i:i + block]) for i in range(0, len(r), block)][:8]
+            print(f"| {a['name']} | {a['config'].get('algo', 'td3')} | "
+                  + " | ".join(f"{b:.1f}" for b in blocks) + " |" * (9 - len(blocks)))
 
 
 def evaluations(out: Path) -> None:
@@ -88,4 +111,5 @@ def evaluations(out: Path) -> None:
 if __name__ == "__main__":
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/h6/out")
     trainings(out)
+    curves(out)
     evaluations(out)
