@@ -5,7 +5,8 @@
 # section comes from these commands (JSON under $OUT, one file per step).
 #
 #   OMP_NUM_THREADS=1 bash benchmarks/eval_rl_hybrid.sh [STAGE ...]
-#   stages: plant t5-train t5-eval t6 tau p7 fig16 summary   (default: all, in that order)
+#   stages: plant t5-train t5-eval t6 tau tau-seeds p7 fig16 summary   (default: all, in that order)
+#   budgets: EP (Table 5/6, 128), TAU_EP (128), P7_EP (16), F16_EP (64); F16_ALGOS (td3 ddpg dqn ppo)
 #
 # PHEVCAL_HOME (default /tmp/h6/home) holds the artifacts; OUT (default /tmp/h6/out) the JSON.
 # One heavy process at a time; measured on a loaded 2-core machine.
@@ -19,7 +20,7 @@ PLANT=sample-hybrid
 EP=${EP:-128}                      # Table 5 / 6 episode budget per agent (NEDC)
 TD="--n-envs 16 --decision-s 5 --gradient-steps 4 --soc0-spread 0.05 --n-steps 20"
 SEL="--val-cycles udds,hwfet --checkpoint-every 16"
-STAGES=${*:-plant t5-train t5-eval t6 tau p7 fig16 summary}
+STAGES=${*:-plant t5-train t5-eval t6 tau tau-seeds p7 fig16 summary}
 
 timed() {  # timed NAME CMD... : JSON on stdout -> $OUT/NAME.json, wall time -> $OUT/NAME.wall_s
   local name=$1; shift
@@ -49,28 +50,34 @@ t6)
   timed t6-eval$EP phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms,rl $AG \
         --disturbance 5,10,15,20 --noise-seed 0 --json ;;
 tau)     # Table 4: one RL-ECMS agent per tau, seed 0, TAU_EP episodes
-  TAU_EP=${TAU_EP:-64}
+  TAU_EP=${TAU_EP:-128}
   timed train-tau phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $TAU_EP \
         --tau 1.5:4.5:0.5 --seed 0 $TD $SEL --name hyb-tau$TAU_EP --json
   AG=""; for t in 1.5 2 2.5 3 3.5 4 4.5; do AG="$AG --agent hyb-tau$TAU_EP-tau$t-s0"; done
   timed tau-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms $AG --json ;;
+tau-seeds)  # Table 4 over seeds for the best two tau's of the sweep (tau 3's seeds 1, 2 are Table 5's agents)
+  TAU_EP=${TAU_EP:-128}
+  timed train-tau-seeds phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $TAU_EP \
+        --tau 2,2.5 --seeds 1,2 $TD $SEL --name hyb-tau$TAU_EP --json
+  AG=""; for t in 2 2.5; do for s in 0 1 2; do AG="$AG --agent hyb-tau$TAU_EP-tau$t-s$s"; done; done
+  timed tau-seeds-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms $AG --json ;;
 p7)      # issue point 7: batched setting vs the paper's (1 s decisions, 1 env, one update per step),
          # same P7_EP NEDC episodes, seed 0, same short warm-up (0.1 episode per env), 20-step targets both
-  P7_EP=${P7_EP:-16}
-  timed p7-batched phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $P7_EP --seed 0 \
-        $TD --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every 16 --name hyb-p7-batched --json
-  timed p7-paper phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $P7_EP --seed 0 \
+  P7_EP=${P7_EP:-16}; SUF=$([ "$P7_EP" = 16 ] || echo "$P7_EP")   # the 16-episode run's names carry no suffix
+  timed p7-batched$SUF phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $P7_EP --seed 0 \
+        $TD --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every 16 --name hyb-p7-batched$SUF --json
+  timed p7-paper$SUF phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $P7_EP --seed 0 \
         --n-envs 1 --decision-s 1 --gradient-steps 1 --train-freq 1 --n-steps 20 --soc0-spread 0.05 \
-        --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every 4 --name hyb-p7-paper --json
-  timed p7-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms \
-        --agent hyb-p7-batched --agent hyb-p7-paper --json ;;
+        --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every 4 --name hyb-p7-paper$SUF --json
+  timed p7-eval$SUF phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms \
+        --agent hyb-p7-batched$SUF --agent hyb-p7-paper$SUF --json ;;
 fig16)   # Fig. 16: the other algorithms, one seed each, F16_EP episodes, same batched setting
   F16_EP=${F16_EP:-64}
-  for algo in ddpg dqn ppo; do
+  for algo in ${F16_ALGOS:-td3 ddpg dqn ppo}; do   # td3: equal to t5-train's seed 0 at EP=F16_EP (deterministic)
     timed train-$algo phevcal train-agent --plant $PLANT --strategy rl-ecms --algo $algo --cycle nedc \
           --episodes $F16_EP --seed 0 $TD $SEL --name hyb-$algo$F16_EP --json
   done
-  AG=""; for algo in ddpg dqn ppo; do AG="$AG --agent hyb-$algo$F16_EP"; done
+  AG=""; for algo in td3 ddpg dqn ppo; do AG="$AG --agent hyb-$algo$F16_EP"; done
   timed fig16-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms $AG --json ;;
 summary)
   python3 benchmarks/eval_rl_hybrid_summary.py "$OUT" ;;
