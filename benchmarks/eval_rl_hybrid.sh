@@ -6,7 +6,8 @@
 #
 #   OMP_NUM_THREADS=1 bash benchmarks/eval_rl_hybrid.sh [STAGE ...]
 #   stages: plant t5-train t5-eval t6 tau tau-seeds p7 fig16 summary   (default: all, in that order)
-#   budgets: EP (Table 5/6, 128), TAU_EP (128), P7_EP (16), F16_EP (64); F16_ALGOS (td3 ddpg dqn ppo)
+#   budgets: EP (Table 5/6, 128), TAU_EP (128), P7_EP (16), F16_EP (64); F16_ALGOS (td3 ddpg dqn ppo);
+#   seeds: NOISE_SEED (t6, 0), P7_SEED (p7, 0)
 #
 # PHEVCAL_HOME (default /tmp/h6/home) holds the artifacts; OUT (default /tmp/h6/out) the JSON.
 # One heavy process at a time; measured on a loaded 2-core machine.
@@ -47,8 +48,9 @@ t5-eval)
   timed t5-eval-dpstart phevcal evaluate --plant $PLANT --cycle wltc --strategies dp,ecms --dp-start-cost-g auto --json ;;
 t6)
   AG=""; for s in 0 1 2; do AG="$AG --agent hyb-rlecms$EP-tau3-s$s --agent hyb-rl$EP-tau3-s$s"; done
-  timed t6-eval$EP phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms,rl $AG \
-        --disturbance 5,10,15,20 --noise-seed 0 --json ;;
+  NS=${NOISE_SEED:-0}; NSUF=$([ "$NS" = 0 ] || echo "-noise$NS")
+  timed t6-eval$EP$NSUF phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms,rl $AG \
+        --disturbance 5,10,15,20 --noise-seed $NS --json ;;
 tau)     # Table 4: one RL-ECMS agent per tau, seed 0, TAU_EP episodes
   TAU_EP=${TAU_EP:-128}
   timed train-tau phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $TAU_EP \
@@ -64,9 +66,10 @@ tau-seeds)  # Table 4 over seeds for the best two tau's of the sweep (tau 3's se
 p7)      # issue point 7: batched setting vs the paper's (1 s decisions, 1 env, one update per step),
          # same P7_EP NEDC episodes, seed 0, same short warm-up (0.1 episode per env), 20-step targets both
   P7_EP=${P7_EP:-16}; SUF=$([ "$P7_EP" = 16 ] || echo "$P7_EP")   # the 16-episode run's names carry no suffix
-  timed p7-batched$SUF phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $P7_EP --seed 0 \
+  P7_SEED=${P7_SEED:-0}; [ "$P7_SEED" = 0 ] || SUF="$SUF-s$P7_SEED"  # nor seed 0's
+  timed p7-batched$SUF phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $P7_EP --seed $P7_SEED \
         $TD --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every 16 --name hyb-p7-batched$SUF --json
-  timed p7-paper$SUF phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $P7_EP --seed 0 \
+  timed p7-paper$SUF phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $P7_EP --seed $P7_SEED \
         --n-envs 1 --decision-s 1 --gradient-steps 1 --train-freq 1 --n-steps 20 --soc0-spread 0.05 \
         --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every 4 --name hyb-p7-paper$SUF --json
   timed p7-eval$SUF phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms \
