@@ -5,9 +5,9 @@
 # section comes from these commands (JSON under $OUT, one file per step).
 #
 #   OMP_NUM_THREADS=1 bash benchmarks/eval_rl_hybrid.sh [STAGE ...]
-#   stages: plant t5-train t5-eval t6 tau tau-seeds p7 fig16 summary   (default: all, in that order)
+#   stages: plant t5-train t5-eval t6 tau tau-seeds p7 fig16 full summary   (default: all, in that order)
 #   budgets: EP (Table 5/6, 128), TAU_EP (128), P7_EP (16), F16_EP (64); F16_ALGOS (td3 ddpg dqn ppo);
-#   seeds: NOISE_SEED (t6, 0), P7_SEED (p7, 0)
+#   seeds: NOISE_SEED (t6, 0), P7_SEED (p7, 0); FULL_EP (full, 500)
 #
 # PHEVCAL_HOME (default /tmp/h6/home) holds the artifacts; OUT (default /tmp/h6/out) the JSON.
 # One heavy process at a time; measured on a loaded 2-core machine.
@@ -21,7 +21,7 @@ PLANT=sample-hybrid
 EP=${EP:-128}                      # Table 5 / 6 episode budget per agent (NEDC)
 TD="--n-envs 16 --decision-s 5 --gradient-steps 4 --soc0-spread 0.05 --n-steps 20"
 SEL="--val-cycles udds,hwfet --checkpoint-every 16"
-STAGES=${*:-plant t5-train t5-eval t6 tau tau-seeds p7 fig16 summary}
+STAGES=${*:-plant t5-train t5-eval t6 tau tau-seeds p7 fig16 full summary}
 
 timed() {  # timed NAME CMD... : JSON on stdout -> $OUT/NAME.json, wall time -> $OUT/NAME.wall_s
   local name=$1; shift
@@ -74,6 +74,12 @@ p7)      # issue point 7: batched setting vs the paper's (1 s decisions, 1 env, 
         --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every 4 --name hyb-p7-paper$SUF --json
   timed p7-eval$SUF phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms \
         --agent hyb-p7-batched$SUF --agent hyb-p7-paper$SUF --json ;;
+full)    # the paper's episode budget at the batched setting: one seed, FULL_EP (500) NEDC episodes, its wall time
+  FULL_EP=${FULL_EP:-500}
+  timed train-full$FULL_EP phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $FULL_EP \
+        --seed 0 $TD $SEL --name hyb-rlecms-full$FULL_EP --json
+  timed full$FULL_EP-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms \
+        --agent hyb-rlecms-full$FULL_EP --json ;;
 fig16)   # Fig. 16: the other algorithms, one seed each, F16_EP episodes, same batched setting
   F16_EP=${F16_EP:-64}
   for algo in ${F16_ALGOS:-td3 ddpg dqn ppo}; do   # td3: equal to t5-train's seed 0 at EP=F16_EP (deterministic)
