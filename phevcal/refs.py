@@ -13,6 +13,8 @@ from phevcal.errors import PhevcalError
 from phevcal.paths import artifacts_root
 
 KINDS = ("datasets", "plants", "agents")
+# the CLI command that lists each kind (`phevcal plant list`, `phevcal datasets list`, ...)
+LIST_COMMAND = {"datasets": "datasets", "plants": "plant", "agents": "agents"}
 _VERSION_RE = re.compile(r"^v(\d+)$")
 
 
@@ -51,7 +53,7 @@ def resolve(kind: str, ref: str) -> Path:
     vs = versions(kind, name)
     if not vs:
         raise PhevcalError(f"no {kind[:-1]} named '{name}' under {kind_root(kind)}",
-                           fix=f"run 'phevcal {kind} list' to see what exists, or pass a path")
+                           fix=f"run 'phevcal {LIST_COMMAND.get(kind, kind)} list' to see what exists, or pass a path")
     if ver:
         v = int(ver[1:]) if ver.startswith("v") and ver[1:].isdigit() else (int(ver) if ver.isdigit() else None)
         if v is None or v not in vs:

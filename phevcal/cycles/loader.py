@@ -90,7 +90,7 @@ def list_cycles() -> list[str]:
     return list(BUILTIN_CYCLES)
 
 
-def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
+def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
     try:
         with open(path, newline="") as f:
             rows = list(csv.reader(f))
@@ -101,22 +101,72 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if not rows:
         raise PhevcalError("cycle file is empty", file=path, fix="write a header time_s,speed_mps and rows")
     header = [c.strip() for c in rows[0]]
-    for col in ("time_s", "speed_mps"):
-        if col not in header:
-            raise PhevcalError(f"missing column '{col}' (found {header})", file=path, channel=col,
-                               fix="a cycle CSV has the header time_s,speed_mps (speed in m/s)")
-    it, iv = header.index("time_s"), header.index("speed_mps")
+    speed_col = _speed_column(header, path)
+    it, iv = header.index("time_s"), header.index(speed_col)
     t = np.empty(len(rows) - 1)
     v = np.empty(len(rows) - 1)
     for k, r in enumerate(rows[1:]):
-        for arr, idx, col in ((t, it, "time_s"), (v, iv, "speed_mps")):
+        for arr, idx, col in ((t, it, "time_s"), (v, iv, speed_col)):
             try:
                 arr[k] = float(r[idx])
             except (IndexError, ValueError):
                 raise PhevcalError(f"value {r[idx] if idx < len(r) else '<missing>'!r} is not a number",
                                    file=path, channel=col, rows=f"row {k + 2}",
                                    fix="every row needs numeric time_s and speed_mps") from None
-    return t, v
+    return t, v, speed_col
+
+
+# A cycle file's speed column: a cycle's own name, else a dyno log's canonical channel
+# (docs/CHANNELS.md), so that a measured log (or an ingested dataset's test file) is a speed trace.
+SPEED_COLUMNS = ("speed_mps", "veh_speed_mps")
+PARQUET_SUFFIXES = (".parquet", ".pq")
+LOG_SPEED_NOISE_MPS = 0.1   # standstill noise of a dyno roller-speed channel (synth: sd 0.005 m/s)
+
+
+def _speed_column(header: list[str], path: Path) -> str:
+    if "time_s" not in header:
+        raise PhevcalError(f"missing column 'time_s' (found {header[:12]})", file=path, channel="time_s",
+                           fix="a cycle file has the columns time_s,speed_mps (or a log's veh_speed_mps), "
+                               "speed in m/s")
+    for col in SPEED_COLUMNS:
+        if col in header:
+            return col
+    raise PhevcalError(f"missing column 'speed_mps' (found {header[:12]})", file=path, channel="speed_mps",
+                       fix="a cycle file has the columns time_s,speed_mps (or a log's veh_speed_mps), "
+                           "speed in m/s")
+
+
+def _read_parquet(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
+    import pyarrow.parquet as pq
+    try:
+        schema = pq.read_schema(path)
+    except Exception as e:  # noqa: BLE001 -- pyarrow raises several types for a non-Parquet file
+        raise PhevcalError(f"cannot read the cycle file as Parquet ({type(e).__name__}: {e})", file=path,
+                           fix="pass a Parquet log with time_s and veh_speed_mps, or a CSV time_s,speed_mps") from None
+    col = _speed_column(list(schema.names), path)
+    tab = pq.read_table(path, columns=["time_s", col])
+    t = tab.column("time_s").to_numpy(zero_copy_only=False).astype(float)
+    v = tab.column(col).to_numpy(zero_copy_only=False).astype(float)
+    return t, v, col
+
+
+def _read_trace(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
+    if path.suffix.lower() in PARQUET_SUFFIXES:
+        return _read_parquet(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as e:
+        raise PhevcalError(f"cannot read cycle file ({e.strerror})", file=path,
+                           fix="pass an existing CSV with columns time_s,speed_mps") from None
+    if head == b"PAR1":
+        return _read_parquet(path)
+    try:
+        return _read_csv(path)
+    except UnicodeDecodeError:
+        raise PhevcalError("the cycle file is neither text (CSV) nor Parquet", file=path,
+                           fix="pass a CSV time_s,speed_mps or a Parquet log with time_s,veh_speed_mps "
+                               "(an MDF4 log: ingest it first and pass the dataset's test .parquet)") from None
 
 
 def validate_trace(t: np.ndarray, v: np.ndarray, *, file=None) -> None:
@@ -169,13 +219,24 @@ def load_cycle(name_or_path: str | Path) -> Cycle:
                          {"soak_start_s": float(u.time_s[-1]), "soak_end_s": float(t_soak[-1])})
         fname, desc = BUILTIN_CYCLES[key]
         path = DATA_DIR / fname
-        t, v = _read_csv(path)
+        t, v, _ = _read_csv(path)
         validate_trace(t, v, file=path)
         return Cycle(key, t, v, f"phevcal/cycles/data/{fname}", desc)
     path = Path(name_or_path)
     if not path.exists():
         raise PhevcalError(f"unknown cycle '{name_or_path}' (not a built-in name and no such file)",
-                           file=None, fix=f"use one of {list_cycles()} or a CSV path with time_s,speed_mps")
-    t, v = _read_csv(path)
+                           file=None, fix=f"use one of {list_cycles()}, a CSV path with time_s,speed_mps or a Parquet log")
+    if path.is_dir():
+        raise PhevcalError("the cycle path is a directory", file=path,
+                           fix="pass one file: a CSV time_s,speed_mps or a Parquet log (e.g. one test of a dataset)")
+    t, v, col = _read_trace(path)
+    meta = {"speed_channel": col}
+    if col == "veh_speed_mps":
+        # a measured log: the roller-speed sensor's noise dips just below zero at standstill; those
+        # samples (within LOG_SPEED_NOISE_MPS) are read as 0 and counted, anything more negative is an error
+        noise = (v < 0) & (v >= -LOG_SPEED_NOISE_MPS)
+        meta["negative_speed_samples_set_to_zero"] = int(noise.sum())
+        v = np.where(noise, 0.0, v)
     validate_trace(t, v, file=path)
-    return Cycle(path.stem, t - t[0] if t[0] != 0 else t, v, str(path), "user cycle")
+    return Cycle(path.stem, t - t[0] if t[0] != 0 else t, v, str(path),
+                 "user cycle" if col == "speed_mps" else "speed trace of a measured log", meta)

@@ -104,3 +104,12 @@ def test_cli_lists_every_command():
                  "evaluate", "report", "synth", "run", "demo", "export", "sil", "runs", "datasets",
                  "plant", "agents", "gc", "cycles"]:
         assert name in r.output
+
+
+def test_refs_missing_name_names_the_real_list_command(tmp_path, monkeypatch):
+    monkeypatch.setenv("PHEVCAL_HOME", str(tmp_path))
+    for kind, cmd in (("plants", "phevcal plant list"), ("agents", "phevcal agents list"),
+                      ("datasets", "phevcal datasets list")):
+        with pytest.raises(PhevcalError) as ei:
+            resolve(kind, "nope")
+        assert cmd in ei.value.fix

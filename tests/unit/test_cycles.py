@@ -102,3 +102,39 @@ def test_cli_cycles_bad_file(tmp_path):
     r = CliRunner().invoke(app, ["cycles", str(p)])
     assert r.exit_code != 0
     assert "time_s" in r.output and "fix" in r.output
+
+
+def test_a_measured_log_is_a_speed_trace(tmp_path):
+    """A dyno log (canonical channels: time_s, veh_speed_mps, ...), as Parquet or CSV, drives like a cycle."""
+    import pandas as pd
+    df = pd.DataFrame({"time_s": [10.0, 10.5, 11.0, 11.5], "veh_speed_mps": [-0.01, 1.0, 2.0, 0.0],
+                       "fuel_rate_gps": [0.0, 0.1, 0.2, 0.0]})
+    pq_path = tmp_path / "log.parquet"
+    df.to_parquet(pq_path)
+    c = load_cycle(pq_path)
+    assert c.n_samples == 4 and c.time_s[0] == 0.0
+    assert c.distance_km == pytest.approx((0.25 + 0.75 + 0.5) / 1000)
+    assert c.speed_mps[0] == 0.0 and c.meta["negative_speed_samples_set_to_zero"] == 1   # standstill noise, counted
+    csv_path = tmp_path / "log.csv"
+    df.to_csv(csv_path, index=False)
+    assert load_cycle(csv_path).distance_km == pytest.approx(c.distance_km)
+    # a speed far below zero is not noise: still an error with its rows
+    df.assign(veh_speed_mps=[0.0, -1.0, 2.0, 0.0]).to_parquet(tmp_path / "neg.parquet")
+    with pytest.raises(PhevcalError) as ei:
+        load_cycle(tmp_path / "neg.parquet")
+    assert ei.value.rows == "row 3"
+    # no speed channel in the log: named, not a traceback
+    df.drop(columns="veh_speed_mps").to_parquet(tmp_path / "nospeed.parquet")
+    with pytest.raises(PhevcalError) as ei:
+        load_cycle(tmp_path / "nospeed.parquet")
+    assert ei.value.channel == "speed_mps" and ei.value.fix
+
+
+def test_a_binary_file_that_is_not_parquet_is_a_clear_error(tmp_path):
+    p = tmp_path / "x.bin"
+    p.write_bytes(b"\x89\xff\xfe\x00binary")
+    with pytest.raises(PhevcalError) as ei:
+        load_cycle(p)
+    assert ei.value.file == str(p) and "Parquet" in ei.value.fix
+    r = CliRunner().invoke(app, ["cycles", str(p)])
+    assert r.exit_code != 0 and "Traceback" not in r.output and "error" in r.output
