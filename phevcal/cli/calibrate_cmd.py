@@ -51,7 +51,7 @@ def thermal_paths(spec: str | None):
 def command(
     dataset: str = typer.Option(..., "--dataset", help="dataset NAME, NAME@VERSION or path"),
     vehicle: str = typer.Option("paper_phev", "--vehicle", help="nominal parameter set (name or TOML)"),
-    groups: str = typer.Option(None, "--groups", help="comma list (default: all the logs identify)"),
+    groups: str = typer.Option(None, "--groups", help="comma list of manifold, vol_eff, fuel_coolant, road, fuel_map_scale, thermal, coolant_sensor (default: all the logs identify)"),
     split: str = typer.Option(None, "--split", help="e.g. 'train=nedc;validation=udds,hwfet,us06;test=wltc'"),
     name: str = typer.Option(None, "--name", help="plant to write (default <dataset>-calibrated)"),
     dt_s: float = typer.Option(1.0, "--dt-s"),
@@ -97,12 +97,17 @@ def command(
         raise PhevcalError("no training tests in the dataset", file=ds.path, channel="split",
                            fix="NEDC-like tests train by default; pass --split 'train=<cycles>'")
     gl = [g.strip() for g in groups.split(",")] if groups else None
+    known = list(GROUPS) + ["thermal", "coolant_sensor"]
+    if gl is not None and (not gl or any(g not in known for g in gl)):
+        raise PhevcalError(f"unknown calibration group(s) {[g for g in gl if g not in known] or gl}",
+                           channel="--groups", fix=f"use a comma list of {', '.join(known)}")
     vdict = veh.to_dict()
-    static = [g for g in (gl or list(GROUPS) + ["thermal"]) if g != "thermal"]
+    static = [g for g in (gl or known) if g not in ("thermal", "coolant_sensor")]
     # (an empty list would mean "all groups" to calibrate(): --groups thermal fits the thermal group only)
     cal = calibrate(vdict["spec"], [frames[t] for t in train], [frames[t] for t in held], groups=static,
                     engine_map=veh.engine_map, progress=log) if static else {"groups": [], "skipped": [],
                                                                             "parameters": {}}
+    thermal_ok = False
     if gl is None or "thermal" in gl:
         veh_stage = VehicleParams.from_dict(apply_calibration(vdict, cal))
         th = calibrate_thermal(veh_stage, ds, train, held, frames, dt_s=dt_s, progress=log, effects=effects,
@@ -110,17 +115,20 @@ def command(
         if th.get("skipped"):
             cal["skipped"].append(th["skipped"])
         else:
+            thermal_ok = True
             cal["groups"].append(th)
             cal["parameters"].update(th["parameters"])
-            if sensor == "after":
-                # the coolant sensor lag, with the thermal parameters just fitted held
-                veh_th = VehicleParams.from_dict(apply_calibration(vdict, cal))
-                sen = calibrate_sensor(veh_th, ds, train, held, frames, dt_s=dt_s, progress=log, effects=effects)
-                if sen.get("skipped"):
-                    cal["skipped"].append(sen["skipped"])
-                else:
-                    cal["groups"].append(sen)
-                    cal["parameters"].update(sen["parameters"])
+    # the coolant sensor lag, after the thermal group (its parameters held), unless fitted jointly with
+    # it; `--groups coolant_sensor` alone fits the lag on the thermal parameters as they stand
+    if sensor == "after" and ((gl is None and thermal_ok) or (gl is not None and "coolant_sensor" in gl
+                                                              and ("thermal" not in gl or thermal_ok))):
+        veh_th = VehicleParams.from_dict(apply_calibration(vdict, cal))
+        sen = calibrate_sensor(veh_th, ds, train, held, frames, dt_s=dt_s, progress=log, effects=effects)
+        if sen.get("skipped"):
+            cal["skipped"].append(sen["skipped"])
+        else:
+            cal["groups"].append(sen)
+            cal["parameters"].update(sen["parameters"])
     if not cal["groups"]:
         why = "; ".join(f"{x['group']}: {x['reason']}" for x in cal["skipped"])
         raise PhevcalError(f"no parameter group is identifiable from these logs ({why})", file=ds.path,

@@ -227,3 +227,16 @@ def test_calibrate_from_a_plant_keeps_its_effects_and_fits_the_lag_jointly(home)
                             "--sensor", "sideways", "--name", "cal-eff"])
     assert r.exit_code == 2 and "--sensor" in r.output
     assert sorted(p.name for p in plants.iterdir()) == before
+
+
+def test_calibrate_groups_are_named_and_checked(home):
+    """--groups takes every group calibrate reports (thermal and coolant_sensor included); an unknown
+    one is refused before anything is fitted, naming the valid ones; coolant_sensor alone fits the lag."""
+    plants = Path(os.environ["PHEVCAL_HOME"]) / "plants"
+    before = sorted(p.name for p in plants.iterdir()) if plants.exists() else []
+    r = runner.invoke(app, ["calibrate", "--dataset", "toy", "--split", _split(), "--groups", "thermal,bogus"])
+    assert r.exit_code != 0 and "bogus" in r.output and "coolant_sensor" in r.output and "thermal" in r.output
+    assert (sorted(p.name for p in plants.iterdir()) if plants.exists() else []) == before
+    cal = _json("calibrate", "--dataset", "toy", "--split", _split(), "--groups", "coolant_sensor",
+                "--name", "lag-only", "--json")
+    assert [g["group"] for g in cal["groups"]] == ["coolant_sensor"]
