@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import stat
@@ -44,7 +45,23 @@ def _stale_tmp(root: Path) -> list[Path]:
     return out
 
 
+def _created_plant(d: Path) -> bool:
+    """A plant written by ``phevcal plant create``: that command records no run, so no run can name
+    it; it is kept (its lineage.json says ``kind: physics-only``), never collected."""
+    try:
+        return json.loads((d / "lineage.json").read_text()).get("kind") == "physics-only"
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def _referenced(store) -> list[Path]:
+    """Every path a recorded run wrote (artifacts, step outputs) or read (lineage).
+
+    A step's output may stand for several directories with no single ``path``: the agents of a
+    train-agent step (their paths, comma-separated in ``ref``), the outputs of a fan-out step
+    (NAME@VERSION refs): each of them counts (``Artifact.paths``).
+    """
+    from phevcal.pipeline.stages import Artifact
     paths = set()
     for a in store.artifacts():
         paths.add(a["path"])
@@ -52,8 +69,11 @@ def _referenced(store) -> list[Path]:
         paths.add(row[0])
     for r in store.list_runs():
         for o in ((r.get("params") or {}).get("outputs") or {}).values():
-            if isinstance(o, dict) and o.get("path"):
-                paths.add(o["path"])
+            if isinstance(o, dict) and (o.get("path") or o.get("ref")):
+                try:
+                    paths.update(Artifact.from_dict({"kind": "", "sha256": "", **o}).paths())
+                except (KeyError, TypeError):
+                    pass
     return [Path(p).resolve() for p in paths if p]
 
 
@@ -76,7 +96,8 @@ def _rm(p: Path) -> None:
 
 
 def garbage(store, root: Path | None = None) -> dict:
-    """What gc would remove: artifact directories that no run's artifacts, lineage or outputs name."""
+    """What gc would remove: artifact directories that no run's artifacts, lineage or outputs name
+    (plants written by ``phevcal plant create``, which records no run, are kept)."""
     root = Path(root or artifacts_root())
     if store.list_runs(status="running"):
         running = [r["id"] for r in store.list_runs(status="running")]
@@ -86,7 +107,8 @@ def garbage(store, root: Path | None = None) -> dict:
     keep, remove = [], []
     for kind, d in _candidates(root):
         rd = d.resolve()
-        used = any(r == rd or rd in r.parents or r in rd.parents and r != root.resolve() for r in refs)
+        used = any(r == rd or rd in r.parents or r in rd.parents and r != root.resolve() for r in refs) \
+            or (kind == "plant" and _created_plant(d))
         (keep if used else remove).append({"kind": kind, "path": str(d), "bytes": _size(d)})
     for t in _stale_tmp(root):
         remove.append({"kind": "temporary", "path": str(t), "bytes": _size(t)})

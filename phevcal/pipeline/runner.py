@@ -250,8 +250,9 @@ class Runner:
             res_path = rdir / "result.json"
             self.store.log_artifact(rid, "stage-result", res_path, sha256_file(res_path))
             for a in out.outputs.values():
-                if a.path:
-                    self.store.log_artifact(rid, a.kind, a.path, a.sha256)
+                # one row per directory: an agents output stands for several (its ref lists them)
+                for path in a.paths():
+                    self.store.log_artifact(rid, a.kind, path, a.sha256 if a.path else None)
             for sha, path, kind in getattr(out, "lineage", []):
                 self.store.add_lineage(rid, artifact_sha256=sha, path=path, kind=kind)
             if out.metrics:

@@ -46,6 +46,30 @@ class Artifact:
     def from_dict(cls, d: dict) -> "Artifact":
         return cls(kind=d["kind"], ref=d["ref"], path=d.get("path", ""), sha256=d["sha256"])
 
+    def paths(self) -> list[str]:
+        """The directories (or files) this artifact stands for. One ``path`` when it has one; else
+        every comma-separated piece of ``ref`` that is a path or a NAME@VERSION of its kind (the
+        agents of a train-agent step, the outputs of a fan-out step, the agents of several steps
+        an evaluate step reads). Pieces that resolve to nothing are left out."""
+        if self.path:
+            return [self.path]
+        from phevcal import refs
+        kinds = REF_KINDS.get(self.kind)
+        out = []
+        for piece in (x.strip() for x in (self.ref or "").split(",")):
+            if not piece:
+                continue
+            if ("/" in piece or "\\" in piece) and Path(piece).exists():
+                out.append(piece)
+            elif kinds is not None:
+                with contextlib.suppress(PhevcalError):
+                    out.append(str(refs.resolve(kinds, piece)))
+        return out
+
+
+# artifact kind -> the refs kind its NAME@VERSION resolves under (phevcal.refs)
+REF_KINDS = {"dataset": "datasets", "plant": "plants", "agents": "agents", "agent": "agents"}
+
 
 @dataclass
 class StageOutput:

@@ -323,3 +323,91 @@ def test_report_of_a_killed_pipeline_shows_what_finished_and_the_next_run_repair
     killed = [x for x in st.list_runs(status="interrupted") if "killed" in (x["error"] or "")]
     assert len(killed) == 2
     assert json.loads(r.stdout)["cached"] == ["first"]
+
+
+AGENT_STEP = '''
+import json
+from pathlib import Path
+from phevcal.hashing import sha256_file
+from phevcal.paths import artifacts_root
+
+def train(params, inputs):
+    """What AgentsStage reports: several agent directories in one artifact, 'path' empty."""
+    paths = []
+    for seed in (0, 1):
+        d = artifacts_root() / "agents" / f"toy-s{seed}" / "v1"
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "manifest.json").write_text(json.dumps({"seed": seed}))
+        paths.append(str(d))
+    return {"result": {"agents": paths},
+            "outputs": {"agents": {"ref": ",".join(paths), "path": "",
+                                   "sha256": sha256_file(Path(paths[0]) / "manifest.json")}}}
+'''
+
+AGENT_PIPE = """
+[pipeline]
+name = "agents"
+
+[[stage]]
+name = "train"
+uses = "python"
+[stage.params]
+function = "toy_agent_step:train"
+"""
+
+
+def _removed(doc) -> set:
+    return {Path(x["path"]).resolve() for x in doc["remove"]}
+
+
+def test_gc_keeps_the_agents_a_pipeline_step_wrote(env, monkeypatch):
+    # regression: a train-agent step's agents (several directories, comma-separated in the output's
+    # ref, 'path' empty) were listed as unreferenced, and 'phevcal gc' deleted the demo's agents
+    (env / "toy_agent_step.py").write_text(AGENT_STEP)
+    monkeypatch.syspath_prepend(str(env))
+    p = env / "agents.toml"
+    p.write_text(textwrap.dedent(AGENT_PIPE))
+    r = invoke("run", str(p), "--json")
+    assert r.exit_code == 0, r.output
+    agents = [env / "art" / "agents" / f"toy-s{s}" / "v1" for s in (0, 1)]
+    assert all(a.exists() for a in agents)
+    stray = env / "art" / "agents" / "stray" / "v1"
+    stray.mkdir(parents=True)
+    (stray / "manifest.json").write_text("{}")
+    # a store written before the runner recorded each agent directory: only the step's outputs
+    # name them, as NAME@VERSION refs (what a fan-out step's merged output carries)
+    from phevcal.tracking import open_existing
+    st = open_existing(None)
+    for n in ("old-a", "old-b"):
+        d = env / "art" / "agents" / n / "v1"
+        d.mkdir(parents=True)
+        (d / "manifest.json").write_text("{}")
+    rid = st.start_run("pipeline:train-agent", {"pipeline": "demo", "step": "train-old"}, ["train-agent"])
+    st.log_params(rid, {"outputs": {"agents": {"kind": "agents", "ref": "old-a@v1,old-b@v1", "path": "",
+                                               "sha256": "0" * 64}}})
+    st.finish_run(rid, "finished")
+    st.close()
+    r = invoke("gc", "--dry-run", "--json")
+    assert r.exit_code == 0, r.output
+    removed = _removed(json.loads(r.stdout))
+    assert removed == {stray.resolve()}, removed
+    r = invoke("gc")
+    assert r.exit_code == 0, r.output
+    assert all(a.exists() for a in agents) and (env / "art" / "agents" / "old-a" / "v1").exists()
+    assert not stray.exists()
+
+
+def test_gc_keeps_a_plant_made_by_plant_create(env):
+    # 'phevcal plant create' records no run: the plant it just wrote was listed for removal
+    p = write(env)
+    assert invoke("run", str(p)).exit_code == 0                 # a store with some runs
+    r = invoke("plant", "create", "--name", "phys-test", "--json")
+    assert r.exit_code == 0, r.output
+    plant = Path(json.loads(r.stdout)["path"]).resolve()
+    assert plant.exists()
+    r = invoke("gc", "--dry-run", "--json")
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert plant not in _removed(doc)
+    assert plant in {Path(x["path"]).resolve() for x in doc["keep"]}
+
