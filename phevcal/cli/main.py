@@ -42,7 +42,8 @@ GROUPS = [
 
 for _name, _mod in COMMANDS:
     _m = importlib.import_module(f"phevcal.cli.{_mod}")
-    app.command(_name, help=(_m.command.__doc__ or "").strip().split("\n")[0])(_m.command)
+    app.command(_name, help=(_m.command.__doc__ or "").strip().split("\n")[0],
+                epilog=getattr(_m, "EPILOG", None))(_m.command)
 
 for _name, _mod in GROUPS:
     _m = importlib.import_module(f"phevcal.cli.{_mod}")

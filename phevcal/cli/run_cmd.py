@@ -8,6 +8,17 @@ import typer
 
 from phevcal.cli.common import JSON_OPT, emit, handle_errors, log
 
+# shown under 'phevcal run --help' (and 'exit_code' below is what gives them)
+EPILOG = ("Exit codes: 0 every stage ran or was unchanged (also --dry-run). "
+          "1 a stage failed (the run stops; earlier artifacts are intact), or a selected stage is blocked: "
+          "with --only, its upstream stages have no finished run (status 'blocked'; run without --only, "
+          "or run those stages first). "
+          "2 a usage error (pipeline file not found or invalid, unknown stage, bad option). "
+          "3 a stage is not built yet: the others ran, the pipeline is incomplete (status 'finished', "
+          "the stage listed under not_available). "
+          "130 / 143 interrupted by Ctrl-C / SIGTERM: the run is marked interrupted; "
+          "the same command resumes it.")
+
 STATUS_MARK = {"finished": "ran", "cached": "unchanged", "not_available": "NOT AVAILABLE",
                "blocked": "blocked", "failed": "FAILED", "interrupted": "INTERRUPTED",
                "excluded": "excluded", "not_reached": "not reached"}
@@ -33,6 +44,8 @@ def print_summary(s: dict) -> None:
         typer.echo(f"  {p['name']:<20} {STATUS_MARK.get(p['status'], p['status']):<14} {rid:<9} {extra}")
     if s.get("nothing_to_do"):
         typer.echo("nothing to do: every available stage is unchanged since its last finished run")
+    if s["status"] == "blocked":
+        typer.echo(f"blocked: {s['error']}")
     if s["not_available"]:
         typer.echo(f"not available yet: {', '.join(s['not_available'])} (the pipeline is incomplete)")
     if s["status"] == "failed":
@@ -90,12 +103,17 @@ def run_pipeline(pipeline: str, *, as_json: bool, dry_run: bool, only, force, db
         raise typer.Exit(code=EXIT_SIGTERM if why == "SIGTERM" else EXIT_SIGINT)
     if emit_result:
         emit(summary, as_json, print_summary)
-    code = 0
-    if summary["status"] == "failed":
-        code = 1
-    elif summary["not_available"]:
-        code = 3
-    return summary, code
+    return summary, exit_code(summary)
+
+
+def exit_code(summary: dict) -> int:
+    """0 done; 1 a stage failed, or a selected stage is blocked (its upstream has no finished run);
+    3 a stage is not built yet (the pipeline is incomplete). Usage errors are 2, Ctrl-C 130, SIGTERM 143."""
+    if summary["status"] in ("failed", "blocked"):
+        return 1
+    if summary["not_available"]:
+        return 3
+    return 0
 
 
 @handle_errors
@@ -113,9 +131,7 @@ def command(
 ):
     """Run a pipeline definition, skipping stages whose inputs, params and code are unchanged.
 
-    A stage that is not built yet is reported as not available (exit 3); a failing stage stops
-    the run (exit 1) with earlier artifacts intact; Ctrl-C or SIGTERM marks the run interrupted
-    (exit 130 / 143) and the same command resumes it.
+    Exit codes: see EPILOG (0 done, 1 failed or blocked, 2 usage, 3 not built, 130 / 143 interrupted).
     """
     import sys
     _, code = run_pipeline(pipeline, as_json=as_json, dry_run=dry_run, only=only, force=force, db=db,

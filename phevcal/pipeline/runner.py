@@ -56,10 +56,14 @@ class StepPlan:
     error: str | None = None
     seconds: float | None = None
     metrics: dict = field(default_factory=dict)
+    # blocked because these upstream steps have no finished run (outside --only): the pipeline is
+    # 'blocked'; empty when it is blocked by a stage that is not built (the pipeline is incomplete)
+    blocked_by: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "stage": self.uses, "action": self.action, "reason": self.reason,
                 "status": self.status, "run_id": self.run_id, "cache_key": self.key,
+                "blocked_by": self.blocked_by,
                 "outputs": {k: a.to_dict() for k, a in self.outputs.items()},
                 "error": self.error, "seconds": None if self.seconds is None else round(self.seconds, 3),
                 "metrics": self.metrics}
@@ -97,6 +101,12 @@ def _diff_reason(prev: dict | None, now: dict) -> str:
     if pp.get("code_hash") != now["code_hash"]:
         reasons.append("stage code changed")
     return "; ".join(reasons) or "previous run's outputs are missing"
+
+
+def _store_status(status: str) -> str:
+    """The tracking store's status of a pipeline run: it knows finished, failed and interrupted; a
+    'blocked' run (a selected stage could not run, its error says why) is recorded as failed."""
+    return "failed" if status == "blocked" else status
 
 
 class Runner:
@@ -194,6 +204,21 @@ class Runner:
                     stage.check_params(step.params, kinds, where)
                 return StepPlan(step.name, step.uses, "run",
                                 f"upstream {', '.join(pending)} will run first; its outputs decide")
+            roots = []                  # the steps without a finished run this one waits for
+            for m in missing:
+                up = plans[m]
+                for r in ([m] if up.action == "excluded" else up.blocked_by if up.action == "blocked" else []):
+                    if r not in roots:
+                        roots.append(r)
+            if roots:
+                ro = ",".join(roots)
+                return StepPlan(step.name, step.uses, "blocked",
+                                f"cannot run: its upstream stage{'s' if len(roots) > 1 else ''} "
+                                f"{', '.join(roots)} {'have' if len(roots) > 1 else 'has'} no finished run, "
+                                f"so {'their' if len(roots) > 1 else 'its'} outputs do not exist; "
+                                f"run without --only, or run {'them' if len(roots) > 1 else 'it'} first "
+                                f"(--only {ro}{',' + step.name if step.name not in roots else ''})",
+                                blocked_by=roots)
             return StepPlan(step.name, step.uses, "blocked",
                             f"needs {', '.join(missing)}, which has no outputs "
                             f"({'; '.join(plans[m].action + ': ' + plans[m].reason for m in missing)})")
@@ -371,6 +396,11 @@ class Runner:
                 if step.name not in plans:
                     plans[step.name] = StepPlan(step.name, step.uses, "not_reached",
                                                 "not reached: an earlier stage failed", status="not_reached")
+            blocked = [p for p in plans.values() if p.status == "blocked" and p.blocked_by]
+            if status == "finished" and blocked:
+                # a selected stage could not run at all: not 'finished', and not 'nothing to do'
+                status = "blocked"
+                error = "; ".join(f"stage '{p.name}' {p.reason}" for p in blocked)
         except KeyboardInterrupt as e:
             status, error = "interrupted", f"interrupted ({describe(e)})"
             for step in self.spec.steps:
@@ -410,10 +440,12 @@ class Runner:
     def _record_pipeline(self, prid, plans, status, error, seconds) -> dict:
         steps = [p.to_dict() for p in plans.values()]
         ran = [p.name for p in plans.values() if p.status == "finished"]
-        missing = [p.name for p in plans.values() if p.status in ("not_available", "blocked")]
+        missing = [p.name for p in plans.values() if p.status == "not_available"
+                   or (p.status == "blocked" and not p.blocked_by)]
         summary = {"pipeline": self.spec.name, "path": str(self.spec.path), "run_id": prid,
                    "status": status, "error": error, "steps": steps, "ran": ran,
                    "cached": [p.name for p in plans.values() if p.status == "cached"],
+                   "blocked": [p.name for p in plans.values() if p.status == "blocked" and p.blocked_by],
                    "not_available": missing, "complete": status == "finished" and not missing,
                    "nothing_to_do": status == "finished" and not ran, "seconds": round(seconds, 3)}
         try:
@@ -423,8 +455,8 @@ class Runner:
                                                               "error": p.error, "order": order.get(p.name)}
                                                    for p in plans.values()},
                                          "complete": summary["complete"]})
-            self.store.finish_run(prid, status, error=error)
+            self.store.finish_run(prid, _store_status(status), error=error)
         except KeyboardInterrupt:           # a second Ctrl-C while recording: finish anyway
-            self.store.finish_run(prid, status, error=error)
+            self.store.finish_run(prid, _store_status(status), error=error)
             raise
         return summary

@@ -411,3 +411,37 @@ def test_gc_keeps_a_plant_made_by_plant_create(env):
     assert plant not in _removed(doc)
     assert plant in {Path(x["path"]).resolve() for x in doc["keep"]}
 
+
+def test_only_a_stage_whose_upstream_never_ran_is_blocked_and_says_why(env):
+    # regression: exit 3 (undocumented), "nothing to do: every available stage is unchanged"
+    # and "status": "finished" although the selected stage could not run
+    p = write(env)
+    r = invoke("run", str(p), "--only", "use", "--json")
+    assert r.exit_code == 1, r.output
+    doc = json.loads(r.stdout)
+    assert doc["status"] == "blocked" and doc["blocked"] == ["use"] and not doc["nothing_to_do"]
+    use = next(s for s in doc["steps"] if s["name"] == "use")
+    assert use["status"] == "blocked" and use["blocked_by"] == ["make"]
+    assert "upstream stage make has no finished run" in doc["error"] and "without --only" in doc["error"]
+    r = invoke("run", str(p), "--only", "use")
+    assert r.exit_code == 1
+    assert "nothing to do" not in r.stdout and "blocked: stage 'use' cannot run" in r.stdout
+    assert "--only make,use" in r.stdout
+    assert not (env / "art" / "selftest" / "calls.log").exists()              # nothing ran
+    from phevcal.tracking import open_existing
+    st = open_existing(None)
+    assert st.list_runs(stage="pipeline")[0]["status"] == "failed"              # the store's word for it
+    st.close()
+    # once the upstream has run, the same command runs the stage
+    assert invoke("run", str(p), "--only", "make").exit_code == 0
+    r = invoke("run", str(p), "--only", "use", "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["status"] == "finished" and json.loads(r.stdout)["ran"] == ["use"]
+
+
+def test_run_help_documents_the_exit_codes():
+    r = invoke("run", "--help")
+    assert r.exit_code == 0
+    text = " ".join(r.stdout.replace("│", " ").split())
+    assert "Exit codes: 0" in text and "1 a stage failed" in text and "blocked" in text
+    assert "3 a stage is not built yet" in text and "130 / 143" in text

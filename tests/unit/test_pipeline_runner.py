@@ -126,6 +126,7 @@ def test_only_runs_one_stage_on_recorded_upstream(home):
         Runner(load_pipeline(p), Store(), only=["zz"])
     s, _ = run(p, only=["b"])                     # a never ran: b is blocked, nothing runs
     assert by_name(s)["b"]["status"] == "blocked" and calls(home) == []
+    assert s["status"] == "blocked" and by_name(s)["b"]["blocked_by"] == ["a"] and not s["nothing_to_do"]
     run(p, only=["a"])
     s, _ = run(p, only=["b"])
     assert s["ran"] == ["b"] and by_name(s)["c"]["status"] == "excluded"
