@@ -34,7 +34,7 @@ class PhevcalError(Exception):
         if self.file:
             parts.append(f"{self.file}:")
         if self.channel:
-            parts.append(f"channel '{self.channel}':")
+            parts.append(f"{'option' if str(self.channel).startswith('--') else 'channel'} '{self.channel}':")
         if self.rows:
             parts.append(f"{self.rows}:")
         parts.append(self.message)

@@ -44,13 +44,19 @@ def command(
     from phevcal.diagnose.residuals import TARGETS
     from phevcal.tracking import Store
 
+    from phevcal.errors import PhevcalError
+
     for t in target:
         if t not in TARGETS:
-            raise typer.BadParameter(f"unknown target '{t}' (use fuel, coolant or electrical)", param_hint="--target")
+            raise PhevcalError(f"unknown target '{t}'", channel="--target", fix="use fuel, coolant or electrical")
     if refit not in ("same", "none"):
-        raise typer.BadParameter("use same or none", param_hint="--refit")
+        raise PhevcalError(f"unknown refit mode '{refit}'", channel="--refit", fix="use same or none")
     if not 0 < min_gain < 1:
-        raise typer.BadParameter("must be between 0 and 1, e.g. 0.03", param_hint="--min-gain")
+        raise PhevcalError(f"--min-gain {min_gain} is not a share", channel="--min-gain",
+                           fix="pass a value between 0 and 1, e.g. 0.03")
+    if max_effects < 0:
+        raise PhevcalError(f"--max-effects {max_effects} is negative", channel="--max-effects",
+                           fix="pass 0 (only the residual summary) or more")
     cfg = DiagnoseConfig()
     cfg = replace(cfg, max_effects=max_effects, targets=tuple(target) or cfg.targets,
                   search=replace(cfg.search, min_gain=min_gain, seed=seed))

@@ -27,7 +27,8 @@ def list_(
     from phevcal.tracking import STATUSES, open_existing
 
     if status is not None and status not in STATUSES:
-        raise typer.BadParameter(f"--status must be one of {list(STATUSES)}")
+        from phevcal.errors import PhevcalError
+        raise PhevcalError(f"unknown run status '{status}'", channel="--status", fix=f"use one of {list(STATUSES)}")
     st = open_existing(db)
     runs = [] if st is None else st.list_runs(stage=stage, status=status, limit=limit or None)
     result = {"db": str(st.path) if st else str(db or ""), "runs": runs}

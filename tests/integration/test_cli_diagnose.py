@@ -195,7 +195,10 @@ def test_bad_input(home):
     r = runner.invoke(app, ["diagnose", "--plant", "nope", "--dataset", "planted"])
     assert r.exit_code != 0 and "nope" in r.output
     r = runner.invoke(app, ["diagnose", "--plant", "nominal", "--dataset", "planted", "--target", "torque"])
-    assert r.exit_code != 0
+    assert r.exit_code == 2 and r.output.count("\n") == 1 and r.output.startswith("error:") and "torque" in r.output
+    for bad in (["--refit", "maybe"], ["--max-effects", "-1"], ["--min-gain", "2"]):
+        r = runner.invoke(app, ["diagnose", "--plant", "nominal", "--dataset", "planted", *bad])
+        assert r.exit_code == 2 and r.output.startswith("error:") and bad[0] in r.output, (bad, r.output)
     r = runner.invoke(app, ["diagnose", "--plant", "nominal@v1", "--dataset", "planted", "--heldout", "nosuch"])
     assert r.exit_code == 2 and "nosuch" in r.output and "--heldout" in r.output
 
