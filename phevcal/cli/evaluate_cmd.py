@@ -83,6 +83,14 @@ def command(
     if any(not 0 <= d <= 100 for d in dists):
         raise PhevcalError(f"disturbance levels {dists} must be within 0-100 %", channel="--disturbance",
                            fix="e.g. --disturbance 5,10,15,20")
+    if dists:
+        plain = [s_ for s_ in strats if s_ not in ("rl-ecms", "rl")]
+        if plain and len(plain) == len(strats):
+            raise PhevcalError(f"--disturbance is noise on the RL agents' state inputs (Table 6); none of "
+                               f"{plain} has one", channel="--disturbance",
+                               fix="add rl-ecms and/or rl to --strategies, or drop --disturbance")
+        if plain:
+            log(f"note: --disturbance applies to rl-ecms / rl only; {', '.join(plain)} run undisturbed")
     aecms_params = None
     if aecms:
         vals = _floats(aecms, "--aecms")

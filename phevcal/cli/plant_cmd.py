@@ -70,7 +70,7 @@ def show(ref: str = typer.Argument(..., help="NAME, NAME@VERSION or a plant dire
 def create(name: str = typer.Option("physics", "--name", help="plant name"),
            vehicle: str = typer.Option("paper_phev", "--vehicle", help="vehicle name or TOML path"),
            calibration: Path = typer.Option(None, "--calibration", exists=True, dir_okay=False,
-                                            help="calibration JSON written by 'phevcal calibrate --out'"),
+                                            help="calibration JSON: what 'phevcal calibrate --json' prints (its 'parameters' are applied)"),
            dt_s: float = typer.Option(1.0, "--dt-s", help="plant step (s)"),
            as_json: bool = JSON_OPT):
     """Write a physics-only plant (no residual models) so that later stages can use --plant NAME."""

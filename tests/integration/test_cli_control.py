@@ -64,6 +64,9 @@ def test_evaluate_bad_input_is_one_line(short_csv):
     assert res.exit_code == 2 and "SOC" in res.stderr
     res = runner.invoke(app, ["evaluate", "--cycle", short_csv, "--strategies", "rl-ecms"])
     assert res.exit_code == 2 and "train-agent" in res.stderr
+    # state noise only exists for the RL agents: asking it of model-based strategies alone is refused
+    res = runner.invoke(app, ["evaluate", "--cycle", short_csv, "--strategies", "rb,dp", "--disturbance", "10"])
+    assert res.exit_code == 2 and "--disturbance" in res.stderr and "rl-ecms" in res.stderr
 
 
 def test_train_evaluate_agent_and_refuse_other_plant(short_csv, home):
