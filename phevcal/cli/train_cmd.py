@@ -82,7 +82,7 @@ def command(
                                                                           "validation cycles (SOC fraction)."),
     keep_checkpoints: bool = typer.Option(False, "--keep-checkpoints", help="Keep every evaluated policy in the "
                                                                             "agent artifact (checkpoints/)."),
-    name: str = typer.Option(None, "--name", help="Agent name (default <strategy>-<cycle>-tau<tau>-s<seed>)."),
+    name: str = typer.Option(None, "--name", help="Agent name (default <strategy>-<cycle>-tau<tau>-s<seed>); '{tau}' and '{seed}' in it are replaced, e.g. sweep-tau{tau}-s{seed}."),
     as_json: bool = JSON_OPT,
 ):
     """Train an RL-ECMS or conventional RL agent on a plant (TD3 with Table 3 settings; or DDPG, DQN, PPO)."""
@@ -118,7 +118,9 @@ def command(
                               n_envs=n_envs, val_cycles=val_list, cs_tol_frac=cs_tol,
                               keep_checkpoints=keep_checkpoints)
             nm = name or f"{strategy}{'' if algo == 'td3' else '-' + algo}-{cyc.name}-tau{t:g}-s{s}"
-            if name and (len(taus) > 1 or len(seed_list) > 1):
+            if name and ("{tau}" in name or "{seed}" in name):
+                nm = name.replace("{tau}", f"{t:g}").replace("{seed}", str(s))   # a template (pipelines' fan-out)
+            elif name and (len(taus) > 1 or len(seed_list) > 1):
                 nm = f"{name}-tau{t:g}-s{s}"
             trained.append(_train_one(cfg, handle, nm, refs, train, save_agent))
     result = {"agents": trained, "plant": handle.identity()}

@@ -153,3 +153,12 @@ def test_evaluate_dp_with_start_cost(short_csv, home):
     assert 0.1 < auto["dp_start_cost_g"] < 0.3          # 3 kJ of start energy at eta_ref 0.39
     bad = runner.invoke(app, ["evaluate", "--cycle", short_csv, "--strategies", "dp", "--dp-start-cost-g", "lots"])
     assert bad.exit_code == 2 and "--dp-start-cost-g" in bad.stderr
+
+
+def test_train_name_template_gives_each_agent_its_name(short_csv, home):
+    """--name with {tau}/{seed} (how a pipeline's fan-out names one agent per task) is filled per agent."""
+    res = runner.invoke(app, ["train-agent", "--cycle", short_csv, "--episodes", "1", "--decision-s", "10",
+                              "--buffer-size", "5000", "--tau", "1.5,3", "--name", "sw-tau{tau}-s{seed}", "--json"])
+    out = _json(res)
+    assert [a["name"] for a in out["agents"]] == ["sw-tau1.5-s0", "sw-tau3-s0"]
+    assert all((home / "agents" / a["name"] / "v1").is_dir() for a in out["agents"])
