@@ -5,7 +5,7 @@
 # section comes from these commands (JSON under $OUT, one file per step).
 #
 #   OMP_NUM_THREADS=1 bash benchmarks/eval_rl_hybrid.sh [STAGE ...]
-#   stages: plant t5-train t5-eval t6 tau tau-seeds p7 fig16 full summary   (default: all, in that order)
+#   stages: plant t5-train t5-eval t6 tau tau-seeds p7 fig16 full ckpt summary   (default: all, in that order)
 #   budgets: EP (Table 5/6, 128), TAU_EP (128), P7_EP (16), F16_EP (64); F16_ALGOS (td3 ddpg dqn ppo);
 #   seeds: NOISE_SEED (t6, 0), P7_SEED (p7, 0); FULL_EP (full, 500)
 #
@@ -21,7 +21,7 @@ PLANT=sample-hybrid
 EP=${EP:-128}                      # Table 5 / 6 episode budget per agent (NEDC)
 TD="--n-envs 16 --decision-s 5 --gradient-steps 4 --soc0-spread 0.05 --n-steps 20"
 SEL="--val-cycles udds,hwfet --checkpoint-every 16"
-STAGES=${*:-plant t5-train t5-eval t6 tau tau-seeds p7 fig16 full summary}
+STAGES=${*:-plant t5-train t5-eval t6 tau tau-seeds p7 fig16 full ckpt summary}
 
 timed() {  # timed NAME CMD... : JSON on stdout -> $OUT/NAME.json, wall time -> $OUT/NAME.wall_s
   local name=$1; shift
@@ -80,6 +80,11 @@ full)    # the paper's episode budget at the batched setting: one seed, FULL_EP 
         --seed 0 $TD $SEL --name hyb-rlecms-full$FULL_EP --json
   timed full$FULL_EP-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms \
         --agent hyb-rlecms-full$FULL_EP --json ;;
+ckpt)    # diagnosis only (WLTC is looked at for every checkpoint, chosen by nothing): seed 0 of Table 5
+         # with every evaluated policy kept, each driven on WLTC
+  timed train-ckpt phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $EP \
+        --seed 0 $TD $SEL --keep-checkpoints --name hyb-rlecms$EP-ckpt --json
+  timed ckpt-wltc python3 benchmarks/eval_rl_hybrid_checkpoints.py --plant $PLANT --agent hyb-rlecms$EP-ckpt ;;
 fig16)   # Fig. 16: the other algorithms, one seed each, F16_EP episodes, same batched setting
   F16_EP=${F16_EP:-64}
   for algo in ${F16_ALGOS:-td3 ddpg dqn ppo}; do   # td3: equal to t5-train's seed 0 at EP=F16_EP (deterministic)
