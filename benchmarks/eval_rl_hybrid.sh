@@ -5,7 +5,8 @@
 # section comes from these commands (JSON under $OUT, one file per step).
 #
 #   OMP_NUM_THREADS=1 bash benchmarks/eval_rl_hybrid.sh [STAGE ...]
-#   stages: plant t5-train t5-eval t6 tau tau-seeds p7 fig16 full ckpt summary   (default: all, in that order)
+#   stages: plant t5-train t5-eval t6 tau tau-seeds p7 fig16 fig16-seeds full ckpt summary
+#   (default: all, in that order; fig16-seeds needs t5-train at EP=64 for TD3's seeds 1, 2)
 #   budgets: EP (Table 5/6, 128), TAU_EP (128), P7_EP (16), F16_EP (64); F16_ALGOS (td3 ddpg dqn ppo);
 #   seeds: NOISE_SEED (t6, 0), P7_SEED (p7, 0); FULL_EP (full, 500)
 #
@@ -21,7 +22,7 @@ PLANT=sample-hybrid
 EP=${EP:-128}                      # Table 5 / 6 episode budget per agent (NEDC)
 TD="--n-envs 16 --decision-s 5 --gradient-steps 4 --soc0-spread 0.05 --n-steps 20"
 SEL="--val-cycles udds,hwfet --checkpoint-every 16"
-STAGES=${*:-plant t5-train t5-eval t6 tau tau-seeds p7 fig16 full ckpt summary}
+STAGES=${*:-plant t5-train t5-eval t6 tau tau-seeds p7 fig16 fig16-seeds full ckpt summary}
 
 timed() {  # timed NAME CMD... : JSON on stdout -> $OUT/NAME.json, wall time -> $OUT/NAME.wall_s
   local name=$1; shift
@@ -93,6 +94,13 @@ fig16)   # Fig. 16: the other algorithms, one seed each, F16_EP episodes, same b
   done
   AG=""; for algo in td3 ddpg dqn ppo; do AG="$AG --agent hyb-$algo$F16_EP"; done
   timed fig16-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms $AG --json ;;
+fig16-seeds)  # TD3 vs DDPG over seeds 0-2 at F16_EP; TD3's seeds 1, 2 are t5-train's at EP=F16_EP (hyb-rlecms<EP>)
+  F16_EP=${F16_EP:-64}
+  timed train-ddpg-seeds phevcal train-agent --plant $PLANT --strategy rl-ecms --algo ddpg --cycle nedc \
+        --episodes $F16_EP --seeds 1,2 $TD $SEL --name hyb-ddpg$F16_EP --json
+  timed fig16-seeds-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms \
+        --agent hyb-td3$F16_EP --agent hyb-rlecms$F16_EP-tau3-s1 --agent hyb-rlecms$F16_EP-tau3-s2 \
+        --agent hyb-ddpg$F16_EP --agent hyb-ddpg$F16_EP-tau3-s1 --agent hyb-ddpg$F16_EP-tau3-s2 --json ;;
 summary)
   python3 benchmarks/eval_rl_hybrid_summary.py "$OUT" ;;
 *) echo "unknown stage $st" >&2; exit 2 ;;
