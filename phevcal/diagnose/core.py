@@ -256,6 +256,17 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
     def current_effects():
         return base + [it["effect"] for t in TARGETS for it in found[t]]
 
+    def try_items(target, items):
+        """Put ``items`` in place of the target's effects and re-evaluate; the free-running guard
+        decides: kept -> (True, "", the new target data), refused -> the old effects are restored."""
+        prev = found[target]
+        found[target] = items
+        new = {k: v for k, v in evaluate(current_effects()).items() if k in cfg.targets}
+        ok, why = _guard_ok(target, tds[target], new[target], cfg)
+        if not ok:
+            found[target] = prev
+        return ok, why, new
+
     for it_no in range(cfg.max_effects):
         cands = {}
         for target, td in tds.items():
@@ -288,12 +299,8 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
             say(f"[diagnose] {target}: {cand.label} rejected, its coefficient's interval includes zero")
             exhausted.add(target)
             continue
-        prev = found[target]
-        found[target] = items
-        tds_new = {k: v for k, v in evaluate(current_effects()).items() if k in cfg.targets}
-        ok, why = _guard_ok(target, tds[target], tds_new[target], cfg)
+        ok, why, tds_new = try_items(target, items)
         if not ok:
-            found[target] = prev
             say(f"[diagnose] {target}: {cand.label} rejected, {why}")
             history.append({"iteration": it_no + 1, "target": target, "rejected": items[-1]["effect"].name,
                             "heldout_gain": cand.gain, "why": why})
@@ -330,12 +337,8 @@ def diagnose(evaluate, effects0=(), cfg: DiagnoseConfig = DiagnoseConfig(), prog
                 items = _fit_target(target, trial, td0, cfg, len(td.fit_tests))
                 if items is None:
                     continue
-                prev = found[target]
-                found[target] = items
-                tds_new = {k: v for k, v in evaluate(current_effects()).items() if k in cfg.targets}
-                ok, why = _guard_ok(target, tds[target], tds_new[target], cfg)
+                ok, why, tds_new = try_items(target, items)
                 if not ok:
-                    found[target] = prev
                     say(f"[diagnose] swap {target}: {new.label} not taken, {why}")
                     continue
                 say(f"[diagnose] swap {target}: {old['effect'].name} -> {items[-1]['effect'].statement}")
