@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from phevcal.calibrate.core import _fit_group
+from phevcal.physics.thermal import sensor_lag_series
 
 PATHS = ["engine.thermal.mass_kg", "engine.thermal.radiator_ua_kw_per_k", "engine.thermal.convection_ua_kw_per_k",
          "engine.thermal.exhaust_heat_frac"]
@@ -144,9 +145,9 @@ def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=No
         full.update((p, v) for p, v in zip(fit_paths, theta) if p != SENSOR_PATH)
         sim = simulate(vehicle, [full[p] for p in all_paths], data, dt_s, all_paths)
         if SENSOR_PATH in fit_paths:
-            sim = _lag(sim, float(theta[fit_paths.index(SENSOR_PATH)]), dt_s)
+            sim = sensor_lag_series(sim, float(theta[fit_paths.index(SENSOR_PATH)]), dt_s)
         elif tau0 > 0:  # a vehicle that already has a sensor lag: compare as that sensor reads
-            sim = _lag(sim, tau0, dt_s)
+            sim = sensor_lag_series(sim, tau0, dt_s)
         arr, _, valid, _ = data
         return (sim - arr["meas"])[valid]
 
@@ -172,19 +173,6 @@ def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=No
 
 SENSOR_PATH = "engine.thermal.coolant_sensor_tau_s"
 SENSOR_BOUNDS = (0.0, 119.0)
-
-
-def _lag(sim, tau, dt_s):
-    """The simulated coolant (T, B) through a first-order sensor of time constant tau (s)."""
-    if tau <= 0:
-        return sim
-    a = 1.0 - np.exp(-dt_s / tau)
-    out = np.empty_like(sim)
-    s = sim[0].copy()
-    for k in range(sim.shape[0]):
-        s = s + a * (sim[k] - s)
-        out[k] = s
-    return out
 
 
 def calibrate_sensor(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=None, effects=()) -> dict:
@@ -213,7 +201,7 @@ def calibrate_sensor(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=Non
 
     def fun(p, data):
         sim, (arr, _, valid, _) = data
-        return (_lag(sim, float(p[0]), dt_s) - arr["meas"])[valid]
+        return (sensor_lag_series(sim, float(p[0]), dt_s) - arr["meas"])[valid]
 
     import phevcal.calibrate.core as core
     saved = dict(core.BOUNDS)

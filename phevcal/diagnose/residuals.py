@@ -157,9 +157,5 @@ def sensor_lag(x: np.ndarray, tau_s: float, dt_s: float = 1.0) -> np.ndarray:
     lag of the heat flow ``C (T_k - T_{k-1}) / dt``; so a heat-flow term seen in the sensed rate is
     its basis through this lag. ``tau_s <= 0``: ``x`` unchanged.
     """
-    x = np.asarray(x, dtype=float)
-    if tau_s <= 0 or x.size == 0:
-        return x.copy() if x.ndim else x
-    a = 1.0 - np.exp(-float(dt_s) / float(tau_s))
-    from scipy.signal import lfilter
-    return lfilter([a], [1.0, -(1.0 - a)], x, axis=0)
+    from phevcal.physics.thermal import sensor_lag_series
+    return sensor_lag_series(x, tau_s, dt_s, from_zero=True)

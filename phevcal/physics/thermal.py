@@ -103,3 +103,19 @@ def sensor_step(th, sensed_c, coolant_temp_c, dt_s):
         return t.copy() if t.ndim else float(t)
     a = 1.0 - np.exp(-float(dt_s) / tau)
     return np.asarray(sensed_c, float) + a * (t - np.asarray(sensed_c, float))
+
+
+def sensor_lag_series(x, tau_s: float, dt_s: float, *, from_zero: bool = False) -> np.ndarray:
+    """A whole series (1-D, or the columns of a 2-D array along axis 0) through the sensor's lag:
+    :func:`sensor_step` applied step by step, ``y_k = y_{k-1} + a (x_k - y_{k-1})``,
+    ``a = 1 - exp(-dt/tau)``. The reading starts at ``x[0]`` (a sensor settled at the start), or
+    from a zero state with ``from_zero``. ``tau_s <= 0``: a copy of ``x``.
+    """
+    x = np.asarray(x, dtype=float)
+    if tau_s <= 0 or x.size == 0:
+        return x.copy()
+    from scipy.signal import lfilter
+    a = 1.0 - np.exp(-float(dt_s) / float(tau_s))
+    if from_zero:
+        return lfilter([a], [1.0, -(1.0 - a)], x, axis=0)
+    return x[0] + lfilter([a], [1.0, -(1.0 - a)], x - x[0], axis=0)

@@ -57,3 +57,20 @@ def test_sensed_rate_is_the_lagged_heat_flow():
     td0 = TargetData("coolant", {"a": fr}, smooth_w=3)
     from phevcal.diagnose.residuals import smooth
     np.testing.assert_allclose(td0.filt(x[:, 0]), smooth(x[:, 0], 3))
+
+
+def test_series_lag_is_the_plant_sensor_step_over_a_series():
+    """physics.thermal.sensor_lag_series (used by calibrate and the diagnosis) equals stepping the
+    plant's sensor_step from a settled reading, per column of a 2-D array; from_zero starts at 0."""
+    from phevcal.physics.thermal import sensor_lag_series
+    from phevcal.vehicles import load_vehicle
+
+    th = load_vehicle("paper_phev").with_updates({TAU: 9.0}).engine.thermal
+    rng = np.random.default_rng(5)
+    cols = 20.0 + np.cumsum(rng.normal(0.05, 0.3, (200, 3)), axis=0)
+    want = np.column_stack([_sensed(th, cols[:, j]) for j in range(3)])
+    np.testing.assert_allclose(sensor_lag_series(cols, 9.0, 1.0), want, atol=1e-9)
+    z = sensor_lag_series(cols[:, 0], 9.0, 1.0, from_zero=True)
+    a = 1.0 - np.exp(-1.0 / 9.0)
+    assert z[0] == a * cols[0, 0] and abs(z[-1] - want[-1, 0]) < abs(z[5] - want[5, 0])
+    np.testing.assert_array_equal(sensor_lag_series(cols, 0.0, 1.0), cols)
