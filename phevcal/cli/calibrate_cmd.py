@@ -101,14 +101,15 @@ def command(
     if gl is not None and (not gl or any(g not in known for g in gl)):
         raise PhevcalError(f"unknown calibration group(s) {[g for g in gl if g not in known] or gl}",
                            channel="--groups", fix=f"use a comma list of {', '.join(known)}")
+    chosen = gl or known
     vdict = veh.to_dict()
-    static = [g for g in (gl or known) if g not in ("thermal", "coolant_sensor")]
+    static = [g for g in chosen if g not in ("thermal", "coolant_sensor")]
     # (an empty list would mean "all groups" to calibrate(): --groups thermal fits the thermal group only)
     cal = calibrate(vdict["spec"], [frames[t] for t in train], [frames[t] for t in held], groups=static,
                     engine_map=veh.engine_map, progress=log) if static else {"groups": [], "skipped": [],
                                                                             "parameters": {}}
     thermal_ok = False
-    if gl is None or "thermal" in gl:
+    if "thermal" in chosen:
         veh_stage = VehicleParams.from_dict(apply_calibration(vdict, cal))
         th = calibrate_thermal(veh_stage, ds, train, held, frames, dt_s=dt_s, progress=log, effects=effects,
                                joint_sensor=sensor == "joint", paths=thermal_paths(thermal_params))
@@ -120,8 +121,7 @@ def command(
             cal["parameters"].update(th["parameters"])
     # the coolant sensor lag, after the thermal group (its parameters held), unless fitted jointly with
     # it; `--groups coolant_sensor` alone fits the lag on the thermal parameters as they stand
-    if sensor == "after" and ((gl is None and thermal_ok) or (gl is not None and "coolant_sensor" in gl
-                                                              and ("thermal" not in gl or thermal_ok))):
+    if sensor == "after" and "coolant_sensor" in chosen and (thermal_ok or "thermal" not in chosen):
         veh_th = VehicleParams.from_dict(apply_calibration(vdict, cal))
         sen = calibrate_sensor(veh_th, ds, train, held, frames, dt_s=dt_s, progress=log, effects=effects)
         if sen.get("skipped"):

@@ -42,9 +42,8 @@ def command(
     from phevcal.diagnose import stage
     from phevcal.diagnose.core import DiagnoseConfig
     from phevcal.diagnose.residuals import TARGETS
-    from phevcal.tracking import Store
-
     from phevcal.errors import PhevcalError
+    from phevcal.tracking import Store
 
     for t in target:
         if t not in TARGETS:
