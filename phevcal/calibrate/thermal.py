@@ -38,7 +38,7 @@ BOUNDS = {"engine.thermal.mass_kg": (10.0, 900.0), "engine.thermal.radiator_ua_k
           "engine.thermal.cabin_heater_kw_per_k": (0.0, 1.0), "engine.thermal.thermostat_open_c": (70.0, 97.0)}
 
 
-def _inputs(vehicle, ds, tids, frames, dt_s, effects=()):
+def _inputs(vehicle, ds, tids, frames, dt_s, effects=(), heat_fuel=None):
     from phevcal.physics import engine_mvm as mv
     from phevcal.physics import thermal as tm
     from phevcal.physics.fuel import averaged
@@ -67,6 +67,8 @@ def _inputs(vehicle, ds, tids, frames, dt_s, effects=()):
             q0 = tm.coolant_heat_flows_kw(vehicle.engine.thermal, waste_kw=waste, coolant_temp_c=t_prev,
                                           ambient_temp_c=r["ambient_temp_c"].to_numpy(float))["q_net_kw"]
             x_heat = r["q_net_kw"].to_numpy(float) - q0
+        if heat_fuel is not None and tid in heat_fuel:  # fuel beyond the model's that heats (not reported)
+            x_fuel = x_fuel + np.where(on, np.nan_to_num(np.asarray(heat_fuel[tid], float)), 0.0)
         out.append({"m_at": r["throttle_air_gps"].to_numpy(), "lam": lam, "m_q": r["fuel_q_gps"].to_numpy(),
                     "p_kw": r["eng_power_kw"].to_numpy(), "x_fuel": x_fuel, "x_heat": x_heat,
                     "on": on, "amb": r["ambient_temp_c"].to_numpy(),
@@ -115,12 +117,14 @@ def simulate(vehicle, theta, batch, dt_s, paths=None):
 
 
 def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=None, paths=None, effects=(),
-                      joint_sensor=False) -> dict:
+                      joint_sensor=False, heat_fuel=None) -> dict:
     """``paths``: the thermal parameters to fit (default all of PATHS); the others stay nominal.
 
     ``effects``: declared effects of the plant (their fuel and heat enter the simulation, see the
     module doc). ``joint_sensor``: fit the coolant sensor lag in the same least squares (the
     simulated coolant read through it); its record is then among this group's parameters.
+    ``heat_fuel``: ``{test id: g/s per step}``, fuel beyond the model's that heats the coolant as
+    the model's own does (a hybrid plant's fuel correction, ``phevcal fit-residual --coolant-heat``).
     """
     say = progress or (lambda m: None)
     need = ("coolant_temp_c", "eng_torque_nm", "eng_speed_rpm")
@@ -129,8 +133,8 @@ def calibrate_thermal(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=No
     say(f"calibrating thermal on {len(train)} training tests (batched coolant simulation"
         f"{', with ' + str(len(effects)) + ' declared effect(s)' if effects else ''}"
         f"{', sensor lag jointly' if joint_sensor else ''})")
-    tr = _batch(_inputs(vehicle, ds, train, frames, dt_s, effects))
-    ho = _batch(_inputs(vehicle, ds, held, frames, dt_s, effects)) if held else None
+    tr = _batch(_inputs(vehicle, ds, train, frames, dt_s, effects, heat_fuel))
+    ho = _batch(_inputs(vehicle, ds, held, frames, dt_s, effects, heat_fuel)) if held else None
     fit_paths = list(paths or PATHS)
     th_now = vehicle.engine.thermal
     all_paths = list(dict.fromkeys(PATHS + [p for p in fit_paths if p != SENSOR_PATH]))
@@ -175,7 +179,8 @@ SENSOR_PATH = "engine.thermal.coolant_sensor_tau_s"
 SENSOR_BOUNDS = (0.0, 119.0)
 
 
-def calibrate_sensor(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=None, effects=()) -> dict:
+def calibrate_sensor(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=None, effects=(),
+                     heat_fuel=None) -> dict:
     """The coolant sensor's time constant (``engine.thermal.coolant_sensor_tau_s``), fitted after
     the thermal group with its parameters held: the coolant is simulated once with ``vehicle``'s
     (calibrated) thermal parameters and only the first-order sensor lag is fitted to the logged
@@ -196,7 +201,7 @@ def calibrate_sensor(vehicle, ds, train, held, frames, *, dt_s=1.0, progress=Non
     sims = {}
     for key, ids in (("train", train), ("held", held)):
         if ids:
-            b = _batch(_inputs(vehicle, ds, ids, frames, dt_s, effects))
+            b = _batch(_inputs(vehicle, ds, ids, frames, dt_s, effects, heat_fuel))
             sims[key] = (simulate(vehicle, theta, b, dt_s), b)
 
     def fun(p, data):

@@ -34,6 +34,11 @@ def _print_table(res):
                        f", domain guard {'on' if inf.get('guard') else 'off'}"
                        f"{', streaming' if inf.get('streaming') else ''}, {inf.get('n_epochs') or '-'} epochs, "
                        f"fit {inf.get('fit_s', 0):.1f} s{extra}")
+    ch = res.get("coolant_heat") or {}
+    if ch.get("validation_coolant_mae"):
+        v = ch["validation_coolant_mae"]
+        typer.echo(f"\ncoolant heat ({ch['mode']}): {ch['used']} -- free-running validation coolant MAE "
+                   f"{v['corrected']:.3f} degC heated by the corrected fuel, {v['physics']:.3f} by the physics' own")
     for k, v in res.get("headline", {}).items():
         typer.echo(f"{k}: {v}")
     p = res["plant"]
@@ -57,6 +62,7 @@ def command(
     svr_max_samples: int = typer.Option(None, "--svr-max-samples", help="SVR training windows (subsample)"),
     history: str = typer.Option("auto", "--history", help="residual history as input: auto (chosen on validation) | on | off"),
     guard: str = typer.Option("auto", "--guard", help="domain guard: correction only within the training inputs' range: auto (chosen on validation) | on | off"),
+    coolant_heat: str = typer.Option("auto", "--coolant-heat", help="what heats the physics coolant: physics (its own fuel) | corrected (the corrected fuel: thermal re-fitted, models fitted and evaluated coupled) | auto (the one with the lower free-running validation coolant MAE)"),
     recurrent: str = typer.Option("stream", "--recurrent", help="rnn/lstm: stream (stateful, 1 step per plant step) | window (Eq. 15 window of M)"),
     dt_s: float = typer.Option(1.0, "--dt-s", help="plant step the residuals are fitted at"),
     fig_dir: Path = typer.Option(None, "--fig-dir", help="where Fig. 13-15 go (default artifacts/reports/fit-residual/<plant>-<version>)"),
@@ -73,6 +79,7 @@ def command(
     from phevcal.plant import save_plant
     from phevcal.residual.estimators import FAMILIES
     from phevcal.residual.figures import write_figures
+    from phevcal.residual.coupled import COOLANT_HEAT, fit_heated, validation_mae
     from phevcal.residual.fit import fit_residuals
     from phevcal.residual.stage import base_physics, candidates, selection_frame
     from phevcal.residual.targets import parse_split, prepare
@@ -87,6 +94,12 @@ def command(
     targets = {"both": ["coolant", "fuel"], "coolant": ["coolant"], "fuel": ["fuel"]}.get(target)
     if targets is None:
         raise PhevcalError(f"unknown target '{target}'", channel="--target", fix="use coolant, fuel or both")
+    if coolant_heat not in COOLANT_HEAT:
+        raise PhevcalError(f"unknown --coolant-heat '{coolant_heat}'", channel="--coolant-heat",
+                           fix="use physics, corrected or auto")
+    if coolant_heat == "corrected" and targets != ["coolant", "fuel"]:
+        raise PhevcalError("--coolant-heat corrected needs both residual models", channel="--coolant-heat",
+                           fix="use --target both, or --coolant-heat physics")
     t_start = time.perf_counter()
     ds = load_dataset(dataset)
     veh, effects, base = base_physics(base_plant, vehicle, ds.name, say=log)
@@ -142,9 +155,29 @@ def command(
             h["max_samples"] = int(svr_max_samples)
         hyper[f] = h
     cool_target = float(veh.to_dict()["spec"]["engine"]["mvm"]["coolant_target_c"])
-    res = fit_residuals(prepared, families=fams, targets=targets, features=feats, n_history=n_history,
-                        seed=seed, hyper=hyper, coolant_target_c=cool_target, history=history, progress=log,
-                        guard=guard)
+    fit_kw = dict(families=fams, targets=targets, features=feats, n_history=n_history, seed=seed, hyper=hyper,
+                  coolant_target_c=cool_target, history=history, guard=guard)
+    res = fit_residuals(prepared, progress=log, **fit_kw)
+    heat = {"mode": coolant_heat, "used": "physics"}
+    if coolant_heat != "physics" and targets == ["coolant", "fuel"]:
+        res2 = fit_heated(ds, veh, effects, prepared, res, fit_kw, dt_s=dt_s, split_map=parse_split(split),
+                          progress=log)
+        if res2.get("skipped"):
+            heat["skipped"] = res2["skipped"]
+        else:
+            v1, v2 = validation_mae(res, "coolant"), validation_mae(res2, "coolant")
+            heat.update(validation_coolant_mae={"physics": v1, "corrected": v2},
+                        validation_fuel_mae={"physics": validation_mae(res, "fuel"),
+                                             "corrected": validation_mae(res2, "fuel")},
+                        coupled_validation_mae_by_family=res2["coupled_validation_mae"], thermal=res2["thermal"])
+            log(f"coolant heated by the corrected fuel: free-running validation coolant MAE {v2:.3f} vs "
+                f"{v1:.3f} degC with the physics' own fuel")
+            if coolant_heat == "corrected" or v2 < v1:
+                heat["used"] = "corrected"
+                res, veh = res2, res2["vehicle"]
+    heat_rec = {k: v for k, v in heat.items() if k != "thermal"}
+    if heat.get("thermal"):
+        heat_rec["thermal_parameters"] = {k: v.get("value") for k, v in heat["thermal"]["parameters"].items()}
     # ---- headline figures
     def get(tg, m, mode="free_run", sp="test"):
         return next((r for r in res["comparison"] if (r["target"], r["model"], r["mode"], r["split"]) ==
@@ -163,13 +196,13 @@ def command(
         params = {"dataset": ds.ref, "dataset_hash": ds.hash, "model": fams, "target": targets,
                   "n_history": n_history, "seed": seed, "features": feats, "hyper": res["hyper"],
                   "dt_s": dt_s, "split": split, "feature_mode": features, "history": history, "guard": guard,
-                  "recurrent": recurrent, **{k: v for k, v in base.items()
+                  "recurrent": recurrent, "coolant_heat": coolant_heat, **{k: v for k, v in base.items()
                                                                              if k != "calibration"}}
         rid = st.start_run("fit-residual", params, sys.argv)
         try:
             chosen_models = {tg: res["models"][tg][res["chosen"][tg]] for tg in targets}
             metrics = {"comparison": res["comparison"], "chosen": res["chosen"], "fit_s": res["fit_s"],
-                       "info": res["info"], "headline": headline}
+                       "info": res["info"], "headline": headline, "coolant_heat": heat_rec}
             lineage = {"dataset": ds.ref, "dataset_hash": ds.hash, "fit_run": rid,
                        "feature_selection": {"mode": features, "corr_threshold": corr_threshold,
                                              "run": rid if features == "select" else None, "selected": feats,
@@ -177,8 +210,13 @@ def command(
                                                          if v.get("report")}},
                        "seed": seed, **{k: v for k, v in base.items() if k != "calibration"}}
             vdict = veh.to_dict()
-            plant = save_plant(name, vdict, effects=effects, residuals=chosen_models,
-                               calibration=base.get("calibration"), metrics=metrics, lineage=lineage, dt_s=dt_s)
+            calib = base.get("calibration")
+            if heat["used"] == "corrected":  # the thermal re-fit is part of this plant's physics
+                calib = {**(calib or {}), "coolant_heat_refit": heat["thermal"]}
+            plant = save_plant(name, vdict, effects=effects, residuals=chosen_models, calibration=calib,
+                               metrics=metrics, lineage=lineage, dt_s=dt_s,
+                               settings={"coolant_heat": "corrected_fuel" if heat["used"] == "corrected"
+                                         else "physics"})
             figs = write_figures(res, Path(fig_dir) if fig_dir else
                                  artifacts_root() / "reports" / "fit-residual" / f"{name}-{plant['version']}-run{rid}")
             for r in res["comparison"]:
@@ -202,6 +240,6 @@ def command(
     out = {"comparison": res["comparison"], "plant": {"name": plant["name"], "version": plant["version"],
                                                       "path": plant["path"]},
            "chosen": res["chosen"], "features": feats, "feature_selection": sel_info, "headline": headline,
-           "fit_s": res["fit_s"], "info": res["info"], "seed": seed, "n_history": n_history, "run_id": rid,
+           "fit_s": res["fit_s"], "info": res["info"], "coolant_heat": heat_rec, "seed": seed, "n_history": n_history, "run_id": rid,
            "figures": [str(p) for p in figs], "elapsed_s": round(time.perf_counter() - t_start, 2)}
     emit(out, as_json, _print_table)

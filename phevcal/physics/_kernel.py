@@ -260,8 +260,8 @@ _NM, _NT, _NE = len(MVM_KEYS), len(TH_KEYS), len(ECU_KEYS)
 
 if HAVE_NUMBA:
     @njit(cache=True)
-    def post_step(dt, s_e_a, t_e_a, p_e_a, p_bat_a, fuel_q_a, eng_on_a, loss_a, fuel_eff_a, q_eff_a, soc_a, tc_a,
-                  to_a, ta_a, texh_a, pint_a, q, gf, zf, gw, yw, gocv, yocv, grd, yrd, grc, yrc, out):
+    def post_step(dt, s_e_a, t_e_a, p_e_a, p_bat_a, fuel_q_a, eng_on_a, loss_a, fuel_eff_a, q_eff_a, heat_fuel_a,
+                  soc_a, tc_a, to_a, ta_a, texh_a, pint_a, q, gf, zf, gw, yw, gocv, yocv, grd, yrd, grc, yrc, out):
         """Vectorised over B plants: writes the POST_COLS rows of ``out`` (len(POST_COLS), B)."""
         (L_th, lhv, mu, xi, t_star, t_c0, cd, dia, th0, gam, R, p_amb, v_int, c1, c2, c3, eps, s1, s2, s3, s4, egr_max,
          k_egr, egr_on_c, lam_en, lam_load) = q[0:26]
@@ -334,7 +334,8 @@ if HAVE_NUMBA:
             disc = u_oc * u_oc - 4.0 * r_int * p_bat * 1000.0
             cur = (u_oc - math.sqrt(max(disc, 0.0))) / (2.0 * r_int)
             # coolant (Eq. 10) and oil
-            waste = max(fuel * lhv - p_e, 0.0)
+            # heat fuel: burnt beyond the model's fuel, heats the engine, not reported (HybridPlant)
+            waste = max((fuel + (heat_fuel_a[b] if on else 0.0)) * lhv - p_e, 0.0)
             q_exh = x_exh * waste
             opening = min(max((tc - t_open) / (t_full - t_open), 0.0), 1.0)
             q_rad = ua_rad * opening * max(tc - ta, 0.0)

@@ -177,7 +177,10 @@ class PhysicsPlant:
         return self._state
 
     # ------------------------------------------------------------------ step
-    def step(self, speed_mps, accel_mps2, p_bat_req_kw, mode_req=None, grade_rad=0.0) -> dict:
+    def step(self, speed_mps, accel_mps2, p_bat_req_kw, mode_req=None, grade_rad=0.0, heat_fuel_gps=None) -> dict:
+        """``heat_fuel_gps``: fuel burnt beyond the model's (g/s, scalar or (B,)) whose waste heat enters
+        the engine's heat balance while it runs but which is not reported as fuel -- the hybrid plant's
+        fuel correction of the previous step, when its coolant is heated by its corrected fuel."""
         veh, st, dt, B = self.veh, self._state, self.dt_s, self.B
         mvm, th = self._mvm, self._th
         em, bat = veh.engine_map, veh.battery
@@ -270,7 +273,8 @@ class PhysicsPlant:
                 lossv = np.broadcast_to(np.asarray(loss, float), (B,)).astype(float)
                 fe = np.broadcast_to(np.asarray(eff["fuel_rate_gps"], float), (B,)).astype(float)
                 qe = np.broadcast_to(np.asarray(eff["coolant_heat_kw"], float), (B,)).astype(float)
-            _kernel.post_step(dt, s_e, t_e, p_e, np.asarray(p_bat, float), fuel_q, eng_on, lossv, fe, qe,
+            hfv = z if heat_fuel_gps is None else self._arr(heat_fuel_gps, "heat_fuel_gps")
+            _kernel.post_step(dt, s_e, t_e, p_e, np.asarray(p_bat, float), fuel_q, eng_on, lossv, fe, qe, hfv,
                                  st.soc_frac, st.coolant_temp_c, st.oil_temp_c, st.ambient_temp_c, st.exhaust_temp_c,
                                  st.intake_press_kpa, *self._ptabs, o)
             c = self._pcol
@@ -311,7 +315,8 @@ class PhysicsPlant:
             u_term = u_oc - cur * r_int
             soc = st.soc_frac - cur * dt / (3600.0 * bat.capacity_ah)
             # --- thermal (Eq. 10) and oil
-            waste = np.maximum(fuel * mvm.lhv_kj_per_g - p_e, 0.0)
+            hf = 0.0 if heat_fuel_gps is None else np.where(eng_on, self._arr(heat_fuel_gps, "heat_fuel_gps"), 0.0)
+            waste = np.maximum((fuel + hf) * mvm.lhv_kj_per_g - p_e, 0.0)
             tc, ta = st.coolant_temp_c, st.ambient_temp_c
             q_exh = th.exhaust_heat_frac * waste
             q_rad = th_mod.radiator_heat_kw(th, tc, ta)

@@ -5,7 +5,7 @@ Layout (every file listed with its sha256 in ``manifest.json``)::
     manifest.json              format, name, version, created, content_hash, files{path: sha256}
     physics/vehicle.json       the vehicle parameter set (VehicleParams.to_dict()), as data
     physics/calibration.json   calibrated parameters + uncertainty + error before/after (optional)
-    physics/plant.json         plant settings (dt_s)
+    physics/plant.json         plant settings (dt_s; coolant_heat, see phevcal.plant.hybrid)
     effects.json               declared effects (phevcal.physics.declared JSON descriptions)
     residual/<target>/...      one directory per residual model: spec.json (features, M, family),
                                model.json (hyperparameters, scaler), weights.pt | model.skops
@@ -77,7 +77,7 @@ def _content_digest(p: Path) -> str:
 
 def save_plant(name: str, vehicle, *, effects=(), residuals: dict | None = None,
                calibration: dict | None = None, metrics: dict | None = None,
-               lineage: dict | None = None, dt_s: float = 1.0) -> dict:
+               lineage: dict | None = None, dt_s: float = 1.0, settings: dict | None = None) -> dict:
     """Write a new plant version; return ``{"name", "version", "path", "content_hash", "reused"}``.
 
     ``vehicle``: VehicleParams or its dict. ``effects``: DeclaredEffect objects or their dicts.
@@ -101,7 +101,8 @@ def save_plant(name: str, vehicle, *, effects=(), residuals: dict | None = None,
         (staging / "physics").mkdir(parents=True)
         (staging / "physics" / "vehicle.json").write_text(json.dumps(_vehicle_dict(vehicle), indent=2,
                                                                      sort_keys=True, default=str))
-        (staging / "physics" / "plant.json").write_text(json.dumps({"dt_s": float(dt_s)}, indent=2))
+        (staging / "physics" / "plant.json").write_text(json.dumps({"dt_s": float(dt_s), **(settings or {})},
+                                                                              indent=2))
         if calibration is not None:
             (staging / "physics" / "calibration.json").write_text(json.dumps(calibration, indent=2,
                                                                              default=str))

@@ -5,7 +5,12 @@ paper: coolant first (Eq. 15-16: ``T^c = T^cd + dT``), then fuel with the correc
 among its inputs (Eq. 17-18: ``m = m^a + dm``). The corrected values replace ``coolant_temp_c``
 and ``fuel_rate_gps`` in the output; the physics values stay there as
 ``coolant_temp_dynamic_c`` and ``fuel_rate_physics_gps``. The correction does not feed back into
-the physics state (as in the paper). Works batched: the physics plant and the residual
+the physics state (as in the paper) -- except, in a plant fitted with ``phevcal fit-residual
+--coolant-heat corrected`` (manifest ``plant.coolant_heat = "corrected_fuel"``), through the heat:
+the fuel correction of one step (``m - m^a``) is burnt fuel the physics lacks, and its waste heat
+enters the physics' engine heat balance at the next step (``PhysicsPlant.step(heat_fuel_gps=...)``),
+so the coolant is heated by the corrected fuel; ``phevcal.residual.coupled`` fits and evaluates
+such a plant exactly so. Works batched: the physics plant and the residual
 steppers take arrays of shape (B,).
 
 Feature names of a residual model are names of the plant's output channels, with one alias:
@@ -44,6 +49,11 @@ class HybridPlant:
         self._th = veh.engine.thermal if veh is not None else None
         self._sensor = bool(self._th is not None and getattr(self._th, "coolant_sensor_tau_s", 0.0) > 0)
         self._sensed = None
+        self.coolant_heat = (self.info.get("plant") or {}).get("coolant_heat", "physics")
+        if self.coolant_heat not in ("physics", "corrected_fuel"):
+            raise PhevcalError(f"unknown plant.coolant_heat '{self.coolant_heat}'", channel="plant.coolant_heat",
+                               fix="use 'physics' or 'corrected_fuel' (written by phevcal fit-residual)")
+        self._heat_fuel = None
         self.name = self.info.get("manifest", {}).get("name")
         self.version = self.info.get("manifest", {}).get("version")
 
@@ -62,6 +72,7 @@ class HybridPlant:
     def reset(self, **kwargs):
         for s in self._steppers.values():
             s.reset()
+        self._heat_fuel = np.zeros(self.B) if self.coolant_heat == "corrected_fuel" and "fuel" in self.residuals else None
         st = self.physics.reset(**kwargs)
         if self._sensor:
             t0 = np.asarray(st.coolant_temp_c, float).reshape(-1).copy()
@@ -83,7 +94,11 @@ class HybridPlant:
         return np.stack(cols, axis=1).astype(np.float64, copy=False)
 
     def step(self, speed_mps, accel_mps2, p_bat_req_kw, mode_req=None) -> dict:
-        out = self.physics.step(speed_mps, accel_mps2, p_bat_req_kw, mode_req)
+        if self._heat_fuel is not None:  # last step's fuel correction heats the engine in this one
+            out = self.physics.step(speed_mps, accel_mps2, p_bat_req_kw, mode_req,
+                                    heat_fuel_gps=self._heat_fuel if self.batch is not None else self._heat_fuel[0])
+        else:
+            out = self.physics.step(speed_mps, accel_mps2, p_bat_req_kw, mode_req)
         if self._sensor:
             from phevcal.physics.thermal import sensor_step
             out = dict(out)
@@ -116,6 +131,8 @@ class HybridPlant:
                 m_cor = max(m_a + float(d_m[0]), 0.0) if gate_arr[0] else m_a
             else:
                 m_cor = np.where(gate_arr, np.maximum(m_a + d_m, 0.0), m_a)
+            if self._heat_fuel is not None:
+                self._heat_fuel = np.asarray(m_cor, float).reshape(-1) - np.asarray(m_a, float).reshape(-1)
         out["coolant_temp_dynamic_c"] = t_dyn
         out["fuel_rate_physics_gps"] = m_a
         out["coolant_temp_c"] = t_cor

@@ -26,7 +26,14 @@ ENG_ON_RPM = 400.0  # a logged engine speed above this is a running engine
 
 
 def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | None = None,
-           effects=(), params_override=None) -> pd.DataFrame:
+           effects=(), params_override=None, heat_fuel=None, heat_fuel_total=None) -> pd.DataFrame:
+    """``heat_fuel``: fuel burnt beyond the model's that heats the engine but is not reported (the
+    fuel correction of a hybrid plant whose coolant is heated by its corrected fuel, see
+    ``phevcal.plant.hybrid``): an array of g/s per step, or a callable ``hook(k, row) -> g/s`` called
+    after step k with that step's output channels (a dict) and returning the heat fuel of step k+1
+    (the plant's one-step delay). Counted only while the engine runs. ``heat_fuel_total``: instead,
+    the fuel (g/s per step) whose waste heat enters in place of the model's own -- a given
+    corrected-fuel trace (``phevcal diagnose`` on such a plant)."""
     from phevcal.physics import engine_mvm as mv
     from phevcal.physics import thermal as th_mod
     from phevcal.physics.declared import effects_from_list
@@ -68,6 +75,10 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
                                      "egr_temp_c", "oil_temp_c", "coolant_dynamic_c", "fuel_effect_gps",
                                      "coolant_model_c", "q_net_kw")}
     sensed = t_c
+    hook = heat_fuel if callable(heat_fuel) else None
+    hf_arr = None if (heat_fuel is None or hook is not None) else np.nan_to_num(np.asarray(heat_fuel, float))
+    hf_next = 0.0
+    hf_total = None if heat_fuel_total is None else np.nan_to_num(np.asarray(heat_fuel_total, float))
     t_start = t_stop = -1e9
     was_on = False
     for k in range(n):
@@ -104,7 +115,10 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
         p_prev = float(r["intake_press_kpa"])
         m_d = float(r["fuel_rate_d_gps"])
         fuel = max(0.5 * (m_d + mq) + extra_fuel, 0.0) if on[k] else 0.0
-        waste = max(fuel * mvm.lhv_kj_per_g - p_kw[k], 0.0)  # as the plant: waste heat of the fuel it reports
+        hf = (hf_next if hook is not None else (float(hf_arr[k]) if hf_arr is not None else 0.0)) if on[k] else 0.0
+        # as the plant: waste heat of the fuel it reports (plus the heat fuel, if any)
+        f_heat = (max(float(hf_total[k]), 0.0) if on[k] else 0.0) if hf_total is not None else fuel + hf
+        waste = max(f_heat * mvm.lhv_kj_per_g - p_kw[k], 0.0)
         for key in ("intake_press_kpa", "exhaust_press_kpa", "throttle_air_gps", "egr_flow_gps", "cyl_air_gps",
                     "egr_valve_frac", "throttle_deg", "lambda_ratio", "vol_eff_frac"):
             cols[key][k] = float(r[key])
@@ -128,6 +142,11 @@ def replay(vehicle, frame: pd.DataFrame, *, dt_s: float = 1.0, start: dict | Non
         cols["q_net_kw"][k] = float(q["q_net_kw"])
         cols["coolant_model_c"][k] = t_c
         cols["coolant_dynamic_c"][k] = sensed
+        if hook is not None:
+            row = {c: cols[c][k] for c in cols}
+            row.update(eng_speed_rpm=float(spd[k]), eng_torque_nm=float(tq[k]), eng_power_kw=float(p_kw[k]),
+                       ambient_temp_c=float(amb[k]), fuel_q_gps=mq, fuel_a_gps=fuel, eng_on=bool(on[k]))
+            hf_next = float(hook(k, row))
     out = pd.DataFrame(cols)
     out["eng_speed_rpm"] = spd
     out["eng_torque_nm"] = tq

@@ -85,8 +85,11 @@ REQUIRED = ("time_s", "veh_speed_mps", "eng_speed_rpm", "eng_torque_nm", "coolan
 
 
 def prepare(ds, vehicle, *, dt_s: float = 1.0, split_map: dict | None = None, tests=None,
-            need_fuel: bool = True, progress=None, effects=()) -> list[dict]:
-    """Prepared tests: ``[{"id", "cycle", "split", "frame", "file", "start"}]`` (see module doc)."""
+            need_fuel: bool = True, progress=None, effects=(), heat_fuel: dict | None = None) -> list[dict]:
+    """Prepared tests: ``[{"id", "cycle", "split", "frame", "file", "start"}]`` (see module doc).
+
+    ``heat_fuel``: ``{test id: g/s per step or a hook}``, passed to ``replay`` (fuel beyond the
+    model's that heats the coolant)."""
     from phevcal.residual.replay import replay
 
     split_map = split_map or dict(DEFAULT_SPLIT)
@@ -105,7 +108,8 @@ def prepare(ds, vehicle, *, dt_s: float = 1.0, split_map: dict | None = None, te
         split = split_map.get(cyc or "", None)
         st = start_conditions(ds, tid, f)
         say(f"replaying physics on {tid} ({cyc or 'unknown cycle'} -> {split or 'unused'})")
-        sim = replay(vehicle, f, dt_s=dt_s, start=st, effects=effects)
+        sim = replay(vehicle, f, dt_s=dt_s, start=st, effects=effects,
+                     heat_fuel=(heat_fuel or {}).get(tid))
         fr = sim.copy()
         fr["time_s"] = f["time_s"].to_numpy()
         fr["coolant_meas_c"] = f["coolant_temp_c"].to_numpy(float)

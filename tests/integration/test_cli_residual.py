@@ -27,7 +27,9 @@ CHANNELS_OUT = ["throttle_deg", "egr_valve_frac", "intake_press_kpa", "exhaust_p
                 "oil_temp_c", "lambda_ratio"]
 
 
-def _log(cycle: str, seed: int, n_s: int, cold: bool):
+def _log(cycle: str, seed: int, n_s: int, cold: bool, heated: bool = False):
+    """``heated``: the truth's coolant is heated by all the fuel it burns, the fuel the nominal
+    model lacks (the +4 % and the post-start enrichment) included."""
     from phevcal.cycles import load_cycle
     from phevcal.residual.replay import replay
     from phevcal.vehicles import load_vehicle
@@ -44,12 +46,16 @@ def _log(cycle: str, seed: int, n_s: int, cold: bool):
     t0 = amb if cold else 88.0
     f1 = pd.DataFrame({"time_s": np.arange(n_s, dtype=float), "eng_speed_rpm": w, "eng_torque_nm": tq,
                        "ambient_temp_c": amb, "veh_speed_mps": v})
-    r = replay(truth, f1, start={"coolant_temp_c": t0, "oil_temp_c": t0, "ambient_temp_c": amb})
+    st0 = {"coolant_temp_c": t0, "oil_temp_c": t0, "ambient_temp_c": amb}
+    r = replay(truth, f1, start=st0)
     starts = np.flatnonzero(on & ~np.r_[False, on[:-1]])
     since = np.full(n_s, 1e9)
     for s in starts:
         since[s:] = np.arange(n_s - s)
-    fuel = np.where(on, r["fuel_a_gps"] * 1.04 + 0.35 * np.exp(-since / 15.0), 0.0) + rng.normal(0, 0.01, n_s) * on
+    burnt = np.where(on, r["fuel_a_gps"] * 1.04 + 0.35 * np.exp(-since / 15.0), 0.0)
+    if heated:
+        r = replay(truth, f1, start=st0, heat_fuel_total=burnt)
+    fuel = burnt + rng.normal(0, 0.01, n_s) * on
     cool = r["coolant_dynamic_c"].to_numpy().copy()
     lag = np.empty_like(cool)
     lag[0] = t0
@@ -166,7 +172,9 @@ def test_fit_residual_bad_input_writes_nothing(home):
     for args, msg in [(["--model", "gru"], "unknown model 'gru'"),
                       (["--split", "train=nedc;test=wltc"], "validation split has no tests"),
                       (["--features", "coolant=no_such_channel"], "no_such_channel"),
-                      (["--target", "oil"], "unknown target")]:
+                      (["--target", "oil"], "unknown target"),
+                      (["--coolant-heat", "exhaust"], "unknown --coolant-heat"),
+                      (["--coolant-heat", "corrected"], "needs both residual models")]:
         r = runner.invoke(app, ["fit-residual", "--dataset", "toy", "--target", "coolant", "--max-epochs", "1",
                                 *args] if "--target" not in args else
                           ["fit-residual", "--dataset", "toy", *args])
@@ -240,3 +248,44 @@ def test_calibrate_groups_are_named_and_checked(home):
     cal = _json("calibrate", "--dataset", "toy", "--split", _split(), "--groups", "coolant_sensor",
                 "--name", "lag-only", "--json")
     assert [g["group"] for g in cal["groups"]] == ["coolant_sensor"]
+
+
+def test_coolant_heated_by_the_corrected_fuel(home):
+    """Logs whose coolant is heated by fuel the model does not burn: --coolant-heat auto finds, on
+    validation, that the corrected fuel should heat the coolant, writes a coupled plant, and the
+    coupled plant's held-out coolant error is below the plant heated by the physics' own fuel."""
+    root = Path(home)
+    files = []
+    for tid, cyc, seed, n, cold in [("nedc_cold", "nedc", 11, 400, True), ("nedc_cold2", "nedc", 12, 400, True),
+                                    ("udds_cold", "udds", 13, 360, True), ("wltc_cold", "wltc", 14, 400, True)]:
+        p = root / f"heat_{tid}.parquet"
+        _log(cyc, seed, n, cold, heated=True).to_parquet(p)
+        files.append(p)
+    _json("ingest", *map(str, files), "--name", "toyheat", "--json")
+    common = ["fit-residual", "--dataset", "toyheat", "--model", "mlp", "--target", "both", "--split", _split(),
+              "--max-epochs", "20", "-M", "4", "--history", "off", "--guard", "off", "--json"]
+    auto = _json(*common, "--name", "heat-auto", "--coolant-heat", "auto")
+    plain = _json(*common, "--name", "heat-plain", "--coolant-heat", "physics")
+    ch = auto["coolant_heat"]
+    assert ch["mode"] == "auto" and ch["used"] == "corrected"
+    assert ch["validation_coolant_mae"]["corrected"] < ch["validation_coolant_mae"]["physics"]
+    assert plain["coolant_heat"] == {"mode": "physics", "used": "physics"}
+
+    def mae(fit, t, m, split="test"):
+        return next(r["mae"] for r in fit["comparison"] if (r["target"], r["model"], r["mode"], r["split"]) ==
+                    (t, m, "free_run", split))
+    # the physics baseline is the same in both (the physics as it stands); the coupled plant is better
+    assert mae(auto, "coolant", "dynamic") == pytest.approx(mae(plain, "coolant", "dynamic"))
+    assert mae(auto, "coolant", "mlp") < mae(plain, "coolant", "mlp")
+    # the plant says how it heats its coolant, and the thermal re-fit is in its calibration record
+    from phevcal.plant import load_plant, read_plant
+    info = read_plant("heat-auto")
+    assert info["plant"]["coolant_heat"] == "corrected_fuel"
+    assert "coolant_heat_refit" in info["calibration"]
+    assert read_plant("heat-plain")["plant"]["coolant_heat"] == "physics"
+    hp = load_plant("heat-auto")
+    assert hp.coolant_heat == "corrected_fuel"
+    hp.reset(soc_frac=0.3, coolant_temp_c=25.0, ambient_temp_c=25.0)
+    for _ in range(5):
+        o = hp.step(12.0, 0.0, -10.0)
+    assert np.isfinite(o["coolant_temp_c"])
