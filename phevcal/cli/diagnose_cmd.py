@@ -110,6 +110,7 @@ def command(
         "plant": None if written is None else {"name": written["name"], "version": written["version"],
                                                "path": written["path"], "reused": written["reused"]},
         "targets": out["evaluator"]["targets"],
+        "coolant_heat": stage.coolant_heat_of(info),
         "fit_tests": out["evaluator"]["fit_tests"], "heldout_tests": out["evaluator"]["heldout_tests"],
         "residual": res["summaries"], "residual_after": res["residual_after"],
         "effects": [stage.effect_record(e) for e in res["effects"]],
@@ -122,6 +123,9 @@ def command(
     def human(o):
         typer.echo(f"diagnosis run {o['run_id']}: plant {o['plant_in']} on dataset {o['dataset']} "
                    f"(fit {len(o['fit_tests'])} tests, held out {o['heldout_tests']})")
+        if o["coolant_heat"] == "corrected_fuel":
+            typer.echo("  the plant heats its coolant with its corrected fuel: the diagnosis does too (the parent "
+                       "hybrid's fuel on each log), the hybrid before/after is run coupled")
         for t, s in o["residual"].items():
             drv = ", ".join(f"{d['signal']} {d['shap_share'] * 100:.0f}%" for d in s.get("driving_signals", [])[:4])
             typer.echo(f"  {t}: residual bias {_fmt(s.get('bias'))} {s.get('unit')}, rms {_fmt(s.get('rms'))}, "

@@ -62,14 +62,16 @@ def refit_settings(models: dict) -> dict:
                                                                                   if t in models]}
 
 
-def prepare_tests(ds, veh, effects, *, dt_s: float, split: str | None, progress=None) -> list[dict]:
-    """The dataset's tests with a split, prepared with ``effects`` (residual room's ``prepare``)."""
+def prepare_tests(ds, veh, effects, *, dt_s: float, split: str | None, progress=None,
+                  heat_fuel_total=None) -> list[dict]:
+    """The dataset's tests with a split, prepared with ``effects`` (residual room's ``prepare``;
+    ``heat_fuel_total``: the fuel that heats the coolant, for a plant heated by its corrected fuel)."""
     from phevcal.physics.declared import effects_to_list
     from phevcal.residual.targets import parse_split, prepare
 
     eff = effects_to_list(effects) if effects and not isinstance(next(iter(effects)), dict) else list(effects)
-    return [t for t in prepare(ds, veh, dt_s=dt_s, split_map=parse_split(split), effects=eff, progress=progress)
-            if t["split"]]
+    return [t for t in prepare(ds, veh, dt_s=dt_s, split_map=parse_split(split), effects=eff, progress=progress,
+                               heat_fuel_total=heat_fuel_total) if t["split"]]
 
 
 def refit(prepared: list[dict], models: dict, *, coolant_target_c: float, progress=None) -> dict:
@@ -113,9 +115,32 @@ def _split_name(s: str) -> str:
     return "held_out" if s == "test" else s
 
 
-def compare(before: list[dict], models_before: dict, after: list[dict], models_after: dict) -> dict:
-    """Hybrid errors before/after per target and test, and what is left for the learned model."""
-    pb, pa = hybrid_predictions(before, models_before), hybrid_predictions(after, models_after)
+def coupled_predictions(prepared: list[dict], models: dict, vehicle, effects, dt_s: float) -> dict:
+    """As :func:`hybrid_predictions` for a plant whose coolant is heated by its corrected fuel: the
+    physics and the models stepped together (the residual room's ``hybrid_replay``, as the plant)."""
+    from phevcal.physics.declared import effects_to_list
+    from phevcal.residual.coupled import hybrid_replay
+
+    eff = effects_to_list(effects) if effects and not isinstance(next(iter(effects)), dict) else list(effects)
+    out = {}
+    for t in prepared:
+        r = hybrid_replay(vehicle, t, models, dt_s=dt_s, effects=eff)
+        out[t["id"]] = {"coolant": r["coolant"], "fuel": r["fuel"]}
+    return out
+
+
+def compare(before: list[dict], models_before: dict, after: list[dict], models_after: dict,
+            coupled: dict | None = None) -> dict:
+    """Hybrid errors before/after per target and test, and what is left for the learned model.
+
+    ``coupled``: ``{"vehicle", "dt_s", "effects_before", "effects_after"}`` for a plant whose coolant
+    is heated by its corrected fuel: both hybrids are then run coupled (:func:`coupled_predictions`)."""
+    if coupled:
+        c = coupled
+        pb = coupled_predictions(before, models_before, c["vehicle"], c["effects_before"], c["dt_s"])
+        pa = coupled_predictions(after, models_after, c["vehicle"], c["effects_after"], c["dt_s"])
+    else:
+        pb, pa = hybrid_predictions(before, models_before), hybrid_predictions(after, models_after)
     fb = {t["id"]: t for t in before}
     errors, left, traces = [], {}, {}
     targets = [t for t in ("coolant", "fuel") if t in models_before or t in models_after]

@@ -119,12 +119,15 @@ def _model_fuel(vehicle, logged: pd.DataFrame, sig: pd.DataFrame, dt_s: float, s
 
 
 def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant", "electrical"),
-                    heldout: list[str] | None = None, fuel_model=None, progress=None):
+                    heldout: list[str] | None = None, fuel_model=None, progress=None, heat_fuel_total=None):
     """Return ``(evaluate, info)``: ``evaluate(effects) -> {target: TargetData}`` over dataset ``ds``.
 
     ``fuel_model(logged, signals) -> model fuel g/s`` replaces the vehicle's fuel model (e.g. a
     conventional vehicle's road-load model on a speed-only log); ``heldout``: test ids kept out of
-    the fit (default: WLTC-like tests, else the last test).
+    the fit (default: WLTC-like tests, else the last test). ``heat_fuel_total``: ``{test id: g/s per
+    step}``, the fuel whose waste heat warms the coolant in place of the model's own -- for a plant
+    whose coolant is heated by its corrected fuel (``plant.coolant_heat = "corrected_fuel"``), the
+    parent plant's corrected fuel (see phevcal.diagnose.stage).
     """
     say = progress or (lambda m: None)
     tests = list(ds.tests)
@@ -204,10 +207,10 @@ def build_evaluator(vehicle, ds, *, dt_s: float = 1.0, targets=("fuel", "coolant
             key = json.dumps([e.to_dict() if hasattr(e, "to_dict") else repr(e) for e in thermal], sort_keys=True,
                              default=str)
             if _cache.get("key") != key:
-                _cache.update(key=key, sims=_replays(vehicle, prepared, effects, dt_s))
+                _cache.update(key=key, sims=_replays(vehicle, prepared, effects, dt_s, heat_fuel_total))
             sims = _cache["sims"]
         if cool_on:
-            out["coolant"] = _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims)
+            out["coolant"] = _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims, heat_fuel_total)
         for target in ("fuel", "electrical"):
             if not info["targets"].get(target, {}).get("available"):
                 continue
@@ -255,7 +258,7 @@ def _start(logged: pd.DataFrame, sig: pd.DataFrame) -> dict:
     return st
 
 
-def _replays(vehicle, prepared, effects, dt_s) -> dict:
+def _replays(vehicle, prepared, effects, dt_s, heat_fuel_total=None) -> dict:
     """{test: the residual room's replay of the physics with ``effects``}."""
     from phevcal.residual.replay import replay
     out = {}
@@ -263,7 +266,8 @@ def _replays(vehicle, prepared, effects, dt_s) -> dict:
         for e in effects:
             if hasattr(e, "reset"):
                 e.reset()
-        out[tid] = replay(vehicle, logged, dt_s=dt_s, start=_start(logged, sig), effects=list(effects))
+        out[tid] = replay(vehicle, logged, dt_s=dt_s, start=_start(logged, sig), effects=list(effects),
+                          heat_fuel_total=(heat_fuel_total or {}).get(tid))
     return out
 
 
@@ -284,7 +288,7 @@ def delag_sensor(measured_c, tau_s: float, dt_s: float) -> np.ndarray:
     return np.r_[s[:1], s[:-1] + (s[1:] - s[:-1]) / a]
 
 
-def _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims) -> TargetData:
+def _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims, heat_fuel_total=None) -> TargetData:
     """Heat-flow residual of the coolant balance, and the free-running temperature error."""
     from phevcal.physics import thermal as th_mod
 
@@ -318,8 +322,11 @@ def _coolant(vehicle, prepared, effects, dt_s, fit, heldout, sims) -> TargetData
         data["coolant_temp_c"] = t0
         heat_eff = sum((e.series(data, dt_s) for e in effects if e.target == "coolant_heat_kw"), np.zeros(len(g)))
         p_kw = g["eng_power_kw"].to_numpy(float)
+        # (a plant heated by its corrected fuel: that fuel, see build_evaluator)
+        f_heat = (heat_fuel_total or {}).get(tid)
+        f_heat = sim["fuel_a_gps"].to_numpy(float) if f_heat is None else np.asarray(f_heat, float)
         q_model = cap * np.asarray(th_mod.coolant_temp_dot_c_per_s(
-            th, fuel_gps=np.where(on, sim["fuel_a_gps"].to_numpy(float), 0.0), lhv_kj_per_g=lhv,
+            th, fuel_gps=np.where(on, f_heat, 0.0), lhv_kj_per_g=lhv,
             eng_power_kw=np.where(on, p_kw, 0.0), coolant_temp_c=t0, ambient_temp_c=amb, extra_kw=heat_eff), float)
         if tau > 0:
             q_sensed = cap * np.r_[0.0, np.diff(meas)] / dt_s

@@ -39,10 +39,40 @@ def run(plant_ref: str, dataset_ref: str, *, cfg: DiagnoseConfig = DiagnoseConfi
     veh = plant_vehicle(info)
     dt_s = float(info["plant"].get("dt_s", 1.0))
     effects0 = effects_from_list(info["effects"])
-    evaluate, ev_info = build_evaluator(veh, ds, dt_s=dt_s, targets=cfg.targets, heldout=heldout, progress=progress)
+    heat = parent_heat_fuel(info, ds, veh, dt_s, progress)
+    evaluate, ev_info = build_evaluator(veh, ds, dt_s=dt_s, targets=cfg.targets, heldout=heldout, progress=progress,
+                                        heat_fuel_total=heat)
+    if heat is not None:
+        ev_info["coolant_heat"] = ("corrected_fuel: the coolant is heated by the parent plant's corrected fuel "
+                                   "(its hybrid run coupled on each log)")
     res = diagnose(evaluate, effects0, cfg, progress=progress)
     return {"plant_info": info, "dataset": {"ref": ds.ref, "hash": ds.hash, "path": str(ds.path)},
-            "evaluator": ev_info, "result": res, "effects0": effects0, "ds": ds, "vehicle": veh}
+            "evaluator": ev_info, "result": res, "effects0": effects0, "ds": ds, "vehicle": veh,
+            "heat_fuel_total": heat}
+
+
+def coolant_heat_of(info: dict) -> str:
+    return (info.get("plant") or {}).get("coolant_heat", "physics")
+
+
+def parent_heat_fuel(info: dict, ds, veh, dt_s: float, progress=None) -> dict | None:
+    """For a plant whose coolant is heated by its corrected fuel (``plant.coolant_heat``): per test,
+    that corrected fuel, from the parent hybrid run coupled on the log (the residual room's
+    ``hybrid_replay``). The diagnosis then heats the coolant with it whatever fuel effects it traces
+    (the child's fuel correction shrinks by what they explain; the fuel burnt stays). None otherwise."""
+    if coolant_heat_of(info) != "corrected_fuel":
+        return None
+    from phevcal.diagnose.hybrid import load_models
+    from phevcal.residual.coupled import hybrid_replay
+    from phevcal.residual.targets import prepare
+
+    say = progress or (lambda m: None)
+    say("[diagnose] the plant heats its coolant with its corrected fuel: running its hybrid on each log")
+    models = load_models(info)
+    out = {}
+    for t in prepare(ds, veh, dt_s=dt_s, effects=info["effects"], need_fuel=False):
+        out[t["id"]] = hybrid_replay(veh, t, models, dt_s=dt_s, effects=info["effects"])["fuel"]
+    return out
 
 
 def refit_hybrid(out: dict, *, mode: str = "same", split: str | None = None, split_source: str = "",
@@ -73,9 +103,11 @@ def refit_hybrid(out: dict, *, mode: str = "same", split: str | None = None, spl
         veh, ds = out["vehicle"], out["ds"]
         dt_s = float(info["plant"].get("dt_s", 1.0))
         say("[diagnose] hybrid: preparing the tests with the parent's physics")
-        before = hy.prepare_tests(ds, veh, out["effects0"], dt_s=dt_s, split=split)
+        heat = out.get("heat_fuel_total")
+        before = hy.prepare_tests(ds, veh, out["effects0"], dt_s=dt_s, split=split, heat_fuel_total=heat)
         say("[diagnose] hybrid: preparing the tests with the diagnosed physics")
-        after = hy.prepare_tests(ds, veh, list(out["effects0"]) + list(res["effects"]), dt_s=dt_s, split=split)
+        eff_after = list(out["effects0"]) + list(res["effects"])
+        after = hy.prepare_tests(ds, veh, eff_after, dt_s=dt_s, split=split, heat_fuel_total=heat)
         if not after:
             raise PhevcalError(f"no test of dataset {out['dataset']['ref']} falls in a split of the residual fit "
                                f"({split or 'the default split'})", channel="--split",
@@ -83,7 +115,9 @@ def refit_hybrid(out: dict, *, mode: str = "same", split: str | None = None, spl
         say("[diagnose] hybrid: re-fitting the residual models on the diagnosed physics")
         cool_t = float(veh.to_dict()["spec"]["engine"]["mvm"]["coolant_target_c"])
         rf = hy.refit(after, models, coolant_target_c=cool_t, progress=progress)
-        cmp_ = hy.compare(before, models, after, rf["models"])
+        coupled = ({"vehicle": veh, "dt_s": dt_s, "effects_before": out["effects0"], "effects_after": eff_after}
+                   if heat is not None else None)
+        cmp_ = hy.compare(before, models, after, rf["models"], coupled=coupled)
         h.update(cmp_)
         h["status"] = "refit"
         h["refit_models"] = rf["models"]
@@ -144,4 +178,5 @@ def write_plant(out: dict, *, run_id=None) -> dict:
                            fix="nothing to do")
     return save_plant(m["name"], info["vehicle"], effects=list(out["effects0"]) + list(res["effects"]),
                       residuals=residuals, calibration=info.get("calibration"), metrics=metrics,
-                      lineage=lineage, dt_s=float(info["plant"].get("dt_s", 1.0)))
+                      lineage=lineage, dt_s=float(info["plant"].get("dt_s", 1.0)),
+                      settings={"coolant_heat": coolant_heat_of(info)})

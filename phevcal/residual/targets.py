@@ -85,11 +85,12 @@ REQUIRED = ("time_s", "veh_speed_mps", "eng_speed_rpm", "eng_torque_nm", "coolan
 
 
 def prepare(ds, vehicle, *, dt_s: float = 1.0, split_map: dict | None = None, tests=None,
-            need_fuel: bool = True, progress=None, effects=(), heat_fuel: dict | None = None) -> list[dict]:
+            need_fuel: bool = True, progress=None, effects=(), heat_fuel: dict | None = None,
+            heat_fuel_total: dict | None = None) -> list[dict]:
     """Prepared tests: ``[{"id", "cycle", "split", "frame", "file", "start"}]`` (see module doc).
 
-    ``heat_fuel``: ``{test id: g/s per step or a hook}``, passed to ``replay`` (fuel beyond the
-    model's that heats the coolant)."""
+    ``heat_fuel`` / ``heat_fuel_total``: ``{test id: ...}``, passed to ``replay`` (fuel beyond the
+    model's that heats the coolant / the fuel that heats it in place of the model's)."""
     from phevcal.residual.replay import replay
 
     split_map = split_map or dict(DEFAULT_SPLIT)
@@ -109,7 +110,7 @@ def prepare(ds, vehicle, *, dt_s: float = 1.0, split_map: dict | None = None, te
         st = start_conditions(ds, tid, f)
         say(f"replaying physics on {tid} ({cyc or 'unknown cycle'} -> {split or 'unused'})")
         sim = replay(vehicle, f, dt_s=dt_s, start=st, effects=effects,
-                     heat_fuel=(heat_fuel or {}).get(tid))
+                     heat_fuel=(heat_fuel or {}).get(tid), heat_fuel_total=(heat_fuel_total or {}).get(tid))
         fr = sim.copy()
         fr["time_s"] = f["time_s"].to_numpy()
         fr["coolant_meas_c"] = f["coolant_temp_c"].to_numpy(float)

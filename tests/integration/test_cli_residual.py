@@ -289,3 +289,15 @@ def test_coolant_heated_by_the_corrected_fuel(home):
     for _ in range(5):
         o = hp.step(12.0, 0.0, -10.0)
     assert np.isfinite(o["coolant_temp_c"])
+
+    # diagnose on it: the coolant is heated by the parent's corrected fuel there too, the hybrid
+    # before/after is run coupled, and a new version stays a coupled plant
+    d = _json("diagnose", "--plant", "heat-auto", "--dataset", "toyheat", "--target", "fuel", "--max-effects", "1",
+              "--split", _split(), "--json")
+    assert d["coolant_heat"] == "corrected_fuel"
+    assert d["effects"], "the post-start enrichment of these logs is traced"
+    child = read_plant(f"{d['plant']['name']}@{d['plant']['version']}")
+    assert child["plant"]["coolant_heat"] == "corrected_fuel"
+    assert child["lineage"]["parent_plant"] == "heat-auto@v1"
+    assert d["hybrid"]["status"] == "refit"
+
