@@ -42,13 +42,15 @@ def show(ref: str = typer.Argument(..., help="NAME, NAME@VERSION or a plant dire
     m = info["manifest"]
     res = {"name": m["name"], "version": m["version"], "path": info["path"], "created_utc": m.get("created_utc"),
            "content_hash": m.get("content_hash"), "files": m["files"], "dt_s": info["plant"].get("dt_s"),
+           "coolant_heat": info["plant"].get("coolant_heat", "physics"),
            "vehicle": (info["vehicle"].get("spec") or info["vehicle"]).get("name"), "effects": info["effects"],
            "residuals": info["residual_specs"], "calibration": info["calibration"],
            "metrics": info["metrics"], "lineage": info["lineage"], "migrations": info.get("migrations", [])}
 
     def human(r):
         typer.echo(f"plant {r['name']}@{r['version']}  ({r['path']})")
-        typer.echo(f"  created {r['created_utc']}  content {r['content_hash'][:16]}  dt_s={r['dt_s']}")
+        typer.echo(f"  created {r['created_utc']}  content {r['content_hash'][:16]}  dt_s={r['dt_s']}"
+                   f"  coolant heated by: {'the corrected fuel' if r['coolant_heat'] == 'corrected_fuel' else 'the physics fuel'}")
         typer.echo(f"  vehicle: {r['vehicle']}   declared effects: {len(r['effects'])}")
         for mg in r["migrations"]:
             typer.echo(f"  migrated: {mg['field']} = {mg['value']:g} (not in the stored parameters: {mg['reason']})")

@@ -254,6 +254,14 @@ def residual_section(data: ReportData) -> Section:
     pl = st.result.get("plant")
     if isinstance(pl, dict):
         sec.html.append(f"<p>Plant written: <b>{esc(pl.get('name'))}@v{esc(str(pl.get('version')).lstrip('v'))}</b>.</p>")
+    ch = st.result.get("coolant_heat") or {}
+    v = ch.get("validation_coolant_mae")
+    if v:
+        how = ("the corrected fuel (its fuel correction heats the next step's coolant; thermal group re-fitted, "
+               "free-running rows run coupled)" if ch.get("used") == "corrected" else "the physics' own fuel")
+        sec.html.append(f"<p>Coolant heated by {esc(how)} -- chosen ({esc(ch.get('mode'))}) on the free-running "
+                        f"validation coolant MAE: {v['corrected']:.3f} °C heated by the corrected fuel, "
+                        f"{v['physics']:.3f} °C by the physics' own. Physics rows: the calibrated physics.</p>")
     for target in sorted({r.get("target") for r in recs}):
         for split in ("test", "validation", "train"):
             rs = [r for r in recs if r.get("target") == target and r.get("split") == split]

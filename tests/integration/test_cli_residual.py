@@ -283,6 +283,7 @@ def test_coolant_heated_by_the_corrected_fuel(home):
     assert info["plant"]["coolant_heat"] == "corrected_fuel"
     assert "coolant_heat_refit" in info["calibration"]
     assert read_plant("heat-plain")["plant"]["coolant_heat"] == "physics"
+    assert _json("plant", "show", "heat-auto", "--json")["coolant_heat"] == "corrected_fuel"
     hp = load_plant("heat-auto")
     assert hp.coolant_heat == "corrected_fuel"
     hp.reset(soc_frac=0.3, coolant_temp_c=25.0, ambient_temp_c=25.0)
