@@ -129,18 +129,46 @@ def coupled_predictions(prepared: list[dict], models: dict, vehicle, effects, dt
     return out
 
 
+def _predict(prepared, models, coupled, effects_key):
+    if coupled:
+        return coupled_predictions(prepared, models, coupled["vehicle"], coupled[effects_key], coupled["dt_s"])
+    return hybrid_predictions(prepared, models)
+
+
+def keep_better(after: list[dict], refit_models: dict, parent_models: dict, coupled: dict | None = None) -> tuple:
+    """Per target, the re-fitted model or the parent's, whichever gives the lower hybrid MAE on the
+    validation tests of ``after`` (the diagnosed physics): coolant first (with the re-fitted fuel
+    model), then fuel (with the coolant model kept). A re-fit of the same family and seed can be
+    worse than the model it replaces -- a recurrent coolant model fitted open loop can drift in the
+    coupled plant (demo sample: 0.24 -> 0.50 degC on validation) -- and the test split decides
+    nothing. Returns ``(models, record)``."""
+    val = [t for t in after if t["split"] == "validation"]
+    models = dict(refit_models)
+    rec = {}
+    if not val:
+        return models, {"note": "no validation tests: the re-fitted models are kept"}
+    for tgt in ("coolant", "fuel"):
+        if tgt not in refit_models or tgt not in parent_models:
+            continue
+        maes = {}
+        for who, m in (("refit", refit_models[tgt]), ("parent", parent_models[tgt])):
+            pred = _predict(val, {**models, tgt: m}, coupled, "effects_after")
+            maes[who] = float(np.mean(np.abs(np.concatenate(
+                [pred[t["id"]][tgt] - t["frame"][MEAS[tgt]].to_numpy(float) for t in val]))))
+        keep = "refit" if maes["refit"] <= maes["parent"] else "parent"
+        models[tgt] = refit_models[tgt] if keep == "refit" else parent_models[tgt]
+        rec[tgt] = {"kept": keep, "validation_mae": maes, "unit": UNITS[tgt]}
+    return models, rec
+
+
 def compare(before: list[dict], models_before: dict, after: list[dict], models_after: dict,
             coupled: dict | None = None) -> dict:
     """Hybrid errors before/after per target and test, and what is left for the learned model.
 
     ``coupled``: ``{"vehicle", "dt_s", "effects_before", "effects_after"}`` for a plant whose coolant
     is heated by its corrected fuel: both hybrids are then run coupled (:func:`coupled_predictions`)."""
-    if coupled:
-        c = coupled
-        pb = coupled_predictions(before, models_before, c["vehicle"], c["effects_before"], c["dt_s"])
-        pa = coupled_predictions(after, models_after, c["vehicle"], c["effects_after"], c["dt_s"])
-    else:
-        pb, pa = hybrid_predictions(before, models_before), hybrid_predictions(after, models_after)
+    pb = _predict(before, models_before, coupled, "effects_before")
+    pa = _predict(after, models_after, coupled, "effects_after")
     fb = {t["id"]: t for t in before}
     errors, left, traces = [], {}, {}
     targets = [t for t in ("coolant", "fuel") if t in models_before or t in models_after]

@@ -117,10 +117,15 @@ def refit_hybrid(out: dict, *, mode: str = "same", split: str | None = None, spl
         rf = hy.refit(after, models, coolant_target_c=cool_t, progress=progress)
         coupled = ({"vehicle": veh, "dt_s": dt_s, "effects_before": out["effects0"], "effects_after": eff_after}
                    if heat is not None else None)
-        cmp_ = hy.compare(before, models, after, rf["models"], coupled=coupled)
+        kept, h["kept"] = hy.keep_better(after, rf["models"], models, coupled=coupled)
+        for tgt, k in h["kept"].items():
+            if isinstance(k, dict) and k["kept"] == "parent":
+                say(f"[diagnose] hybrid: the parent's {tgt} model is kept (validation MAE "
+                    f"{k['validation_mae']['parent']:.4g} vs {k['validation_mae']['refit']:.4g} {k['unit']} re-fitted)")
+        cmp_ = hy.compare(before, models, after, kept, coupled=coupled)
         h.update(cmp_)
         h["status"] = "refit"
-        h["refit_models"] = rf["models"]
+        h["refit_models"] = kept
         h["fit"] = {"comparison": rf["fit"]["comparison"], "chosen": rf["fit"]["chosen"],
                     "fit_s": rf["fit"]["fit_s"], "info": rf["fit"]["info"]}
         h["settings"] = {t: {"family": o["families"][0], "history": o["history"], "n_history": o["n_history"],
@@ -156,6 +161,10 @@ def write_plant(out: dict, *, run_id=None) -> dict:
         residuals = dict(h["refit_models"])
         how = (f"re-fitted on the diagnosed physics by diagnosis run {run_id} (same family, features, history, "
                f"hyperparameters, seed {h.get('seed')} and split)")
+        parent_kept = [t for t, k in (h.get("kept") or {}).items() if isinstance(k, dict) and k["kept"] == "parent"]
+        if parent_kept:
+            how += (f"; the parent's {' and '.join(parent_kept)} model kept instead (lower hybrid MAE on the "
+                    f"validation tests; its re-fit's rows in the comparison are not the plant's)")
         parent_cmp = {k: metrics.pop(k) for k in ("comparison", "chosen", "fit_s", "info", "headline") if k in metrics}
         metrics.update(h["fit"])
         metrics["parent_residual_fit"] = parent_cmp
@@ -166,7 +175,7 @@ def write_plant(out: dict, *, run_id=None) -> dict:
     metrics["diagnosis"] = {"effects": [effect_record(e) for e in res["effects"]],
                             "errors": res["errors"] + list(h.get("errors") or []),
                             "run_id": run_id, "residual_models": how,
-                            "residual_left": h.get("residual_left") or {}}
+                            "residual_left": h.get("residual_left") or {}, "kept": h.get("kept")}
     lineage = {"parent_plant": f"{m['name']}@{m['version']}", "parent_content_hash": m.get("content_hash"),
                "dataset": out["dataset"]["ref"], "dataset_hash": out["dataset"]["hash"],
                "diagnosis_run": run_id, "stage": "diagnose",
