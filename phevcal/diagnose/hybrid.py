@@ -62,14 +62,18 @@ def refit_settings(models: dict) -> dict:
                                                                                   if t in models]}
 
 
+def _effect_dicts(effects) -> list[dict]:
+    from phevcal.physics.declared import effects_to_list
+    return effects_to_list(effects) if effects and not isinstance(next(iter(effects)), dict) else list(effects)
+
+
 def prepare_tests(ds, veh, effects, *, dt_s: float, split: str | None, progress=None,
                   heat_fuel_total=None) -> list[dict]:
     """The dataset's tests with a split, prepared with ``effects`` (residual room's ``prepare``;
     ``heat_fuel_total``: the fuel that heats the coolant, for a plant heated by its corrected fuel)."""
-    from phevcal.physics.declared import effects_to_list
     from phevcal.residual.targets import parse_split, prepare
 
-    eff = effects_to_list(effects) if effects and not isinstance(next(iter(effects)), dict) else list(effects)
+    eff = _effect_dicts(effects)
     return [t for t in prepare(ds, veh, dt_s=dt_s, split_map=parse_split(split), effects=eff, progress=progress,
                                heat_fuel_total=heat_fuel_total) if t["split"]]
 
@@ -118,10 +122,9 @@ def _split_name(s: str) -> str:
 def coupled_predictions(prepared: list[dict], models: dict, vehicle, effects, dt_s: float) -> dict:
     """As :func:`hybrid_predictions` for a plant whose coolant is heated by its corrected fuel: the
     physics and the models stepped together (the residual room's ``hybrid_replay``, as the plant)."""
-    from phevcal.physics.declared import effects_to_list
     from phevcal.residual.coupled import hybrid_replay
 
-    eff = effects_to_list(effects) if effects and not isinstance(next(iter(effects)), dict) else list(effects)
+    eff = _effect_dicts(effects)
     out = {}
     for t in prepared:
         r = hybrid_replay(vehicle, t, models, dt_s=dt_s, effects=eff)
