@@ -63,6 +63,10 @@ def export_onnx(handle, tmp: Path, *, agents=None, seed: int = 0, log=None) -> d
     log = log or (lambda m: None)
     rng = np.random.default_rng(seed)
     files = []
+    heat = "physics"
+    if handle.kind == "artifact":
+        pj = Path(handle.meta["path"]) / "physics" / "plant.json"
+        heat = json.loads(pj.read_text()).get("coolant_heat", "physics") if pj.exists() else "physics"
     for target, rm in _residuals(handle).items():
         est = rm.estimator
         model = residual_to_onnx(est, target=target, unit=rm.unit, features=rm.features, gated=rm.gated)
@@ -76,6 +80,11 @@ def export_onnx(handle, tmp: Path, *, agents=None, seed: int = 0, log=None) -> d
         files.append({"file": name, "kind": "residual", "target": target, "family": est.family,
                       "features": rm.features, "n_history": rm.n_history, "unit": rm.unit, "gated": rm.gated,
                       "max_abs_error": err, "check": "256 seeded windows around the training scaler"})
+        if target == "fuel" and heat == "corrected_fuel":
+            files[-1]["coolant_heat"] = ("corrected_fuel: the plant heats its coolant with its corrected fuel -- feed "
+                                         "this step's correction (m - m^a, engine running, after the clip at 0) back "
+                                         "as burnt fuel into the next step's engine heat balance "
+                                         "(PhysicsPlant.step heat_fuel_gps)")
         log(f"export: {name} ({est.family}, M={rm.n_history}) max |onnx - original| = {err:.2e}")
     for p in _agents_for(handle, agents):
         pol = load_agent(p, handle)  # refuses an agent trained on another plant
