@@ -8,7 +8,8 @@
 #   stages: plant t5-train t5-eval t6 tau tau-seeds p7 fig16 fig16-seeds full ckpt summary
 #   (default: all, in that order; fig16-seeds needs t5-train at EP=64 for TD3's seeds 1, 2)
 #   budgets: EP (Table 5/6, 128), TAU_EP (128), P7_EP (16), F16_EP (64); F16_ALGOS (td3 ddpg dqn ppo);
-#   seeds: NOISE_SEED (t6, 0), P7_SEED (p7, 0); FULL_EP (full, 500)
+#   seeds: NOISE_SEED (t6, 0), P7_SEED (p7, 0); FULL_EP (full, 500), FULL_SEEDS (full, "0"; e.g. "0 1 2"),
+#   FULL_STRATS (full's evaluate, rl-ecms); P7_CKPT (p7 paper run's checkpoint interval, 4), P7_PARTS (p7, "batched paper eval")
 #
 # PHEVCAL_HOME (default /tmp/h6/home) holds the artifacts; OUT (default /tmp/h6/out) the JSON.
 # One heavy process at a time; measured on a loaded 2-core machine.
@@ -65,22 +66,31 @@ tau-seeds)  # Table 4 over seeds for the best two tau's of the sweep (tau 3's se
   AG=""; for t in 2 2.5; do for s in 0 1 2; do AG="$AG --agent hyb-tau$TAU_EP-tau$t-s$s"; done; done
   timed tau-seeds-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms $AG --json ;;
 p7)      # issue point 7: batched setting vs the paper's (1 s decisions, 1 env, one update per step),
-         # same P7_EP NEDC episodes, seed 0, same short warm-up (0.1 episode per env), 20-step targets both
+         # same P7_EP NEDC episodes, seed 0, same short warm-up (0.1 episode per env), 20-step targets both;
+         # P7_CKPT: the paper run's checkpoint interval (4; 16 = the batched run's); P7_PARTS: which halves
   P7_EP=${P7_EP:-16}; SUF=$([ "$P7_EP" = 16 ] || echo "$P7_EP")   # the 16-episode run's names carry no suffix
   P7_SEED=${P7_SEED:-0}; [ "$P7_SEED" = 0 ] || SUF="$SUF-s$P7_SEED"  # nor seed 0's
+  P7_PARTS=${P7_PARTS:-batched paper eval}
+  case " $P7_PARTS " in *" batched "*)
   timed p7-batched$SUF phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $P7_EP --seed $P7_SEED \
-        $TD --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every 16 --name hyb-p7-batched$SUF --json
+        $TD --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every 16 --name hyb-p7-batched$SUF --json ;; esac
+  case " $P7_PARTS " in *" paper "*)
   timed p7-paper$SUF phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $P7_EP --seed $P7_SEED \
         --n-envs 1 --decision-s 1 --gradient-steps 1 --train-freq 1 --n-steps 20 --soc0-spread 0.05 \
-        --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every 4 --name hyb-p7-paper$SUF --json
+        --warmup-episodes 0.1 --val-cycles udds,hwfet --checkpoint-every ${P7_CKPT:-4} --name hyb-p7-paper$SUF --json ;; esac
+  case " $P7_PARTS " in *" eval "*)
   timed p7-eval$SUF phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms \
-        --agent hyb-p7-batched$SUF --agent hyb-p7-paper$SUF --json ;;
-full)    # the paper's episode budget at the batched setting: one seed, FULL_EP (500) NEDC episodes, its wall time
-  FULL_EP=${FULL_EP:-500}
-  timed train-full$FULL_EP phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $FULL_EP \
-        --seed 0 $TD $SEL --name hyb-rlecms-full$FULL_EP --json
-  timed full$FULL_EP-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies rl-ecms \
-        --agent hyb-rlecms-full$FULL_EP --json ;;
+        --agent hyb-p7-batched$SUF --agent hyb-p7-paper$SUF --json ;; esac ;;
+full)    # the paper's episode budget at the batched setting: FULL_EP (500) NEDC episodes per seed, its wall time;
+         # FULL_SEEDS (default 0): seed 0's agent is hyb-rlecms-full<EP>, seed S's hyb-rlecms-full<EP>-sS
+  FULL_EP=${FULL_EP:-500}; AG=""
+  for s in ${FULL_SEEDS:-0}; do
+    FS=$([ "$s" = 0 ] || echo "-s$s")
+    timed train-full$FULL_EP$FS phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $FULL_EP \
+          --seed $s $TD $SEL --name hyb-rlecms-full$FULL_EP$FS --json
+    AG="$AG --agent hyb-rlecms-full$FULL_EP$FS"
+  done
+  timed full$FULL_EP-eval phevcal evaluate --plant $PLANT --cycle wltc --strategies ${FULL_STRATS:-rl-ecms} $AG --json ;;
 ckpt)    # diagnosis only (WLTC is looked at for every checkpoint, chosen by nothing): seed 0 of Table 5
          # with every evaluated policy kept, each driven on WLTC
   timed train-ckpt phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $EP \

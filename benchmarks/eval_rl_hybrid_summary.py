@@ -49,15 +49,19 @@ def trainings(out: Path) -> None:
                   f"{_f(sel.get('val_corrected_l_per_100km'), '.3f')} | {_f(sel.get('val_max_soc_dev_frac'), '.4f')} | {ev} |")
 
 
-def curves(out: Path, block: int = 16) -> None:
-    """Fig. 16 in numbers: mean training-episode return per block of `block` episodes (one lockstep round)."""
-    print(f"\n### learning curves: mean training return per {block} episodes\n")
+def curves(out: Path, block: int = 16, min_episodes: int = 0) -> None:
+    """Fig. 16 in numbers: mean training-episode return per block of `block` episodes (one lockstep round),
+    first 8 blocks; only runs of at least `min_episodes` episodes (64-episode blocks for the 500-episode runs)."""
+    print(f"\n### learning curves: mean training return per {block} episodes"
+          f"{f' (runs of {min_episodes}+ episodes)' if min_episodes else ''}\n")
     print("| agent | algo | " + " | ".join(f"ep {i * block + 1}-{(i + 1) * block}" for i in range(8)) + " |")
     print("|---|---|" + "---|" * 8)
     for p in _training_files(out):
         d = json.loads(p.read_text())
         for a in d["agents"]:
             r = [c["return"] for c in a["curve"]]
+            if len(r) < min_episodes:
+                continue
             blocks = [statistics.mean(r[i:i + block]) for i in range(0, len(r), block)][:8]
             print(f"| {a['name']} | {a['config'].get('algo', 'td3')} | "
                   + " | ".join(f"{b:.1f}" for b in blocks) + " |" * (9 - len(blocks)))
@@ -112,4 +116,5 @@ if __name__ == "__main__":
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/h6/out")
     trainings(out)
     curves(out)
+    curves(out, block=64, min_episodes=256)
     evaluations(out)
