@@ -37,8 +37,10 @@ for st in $STAGES; do case $st in
 plant)   # as pipelines/paper.toml: ingest -> calibrate -> fit-residual (LSTM, both targets); no diagnose
   timed ingest phevcal ingest raw_data/*.parquet --name sample --rate-hz 10 --json
   timed calibrate phevcal calibrate --dataset sample --vehicle paper_phev --name sample-calibrated --dt-s 1.0 --json
+  # --coolant-heat physics: the plant every table of control/README.md was measured on (built before
+  # fit-residual's default became auto, 2026-12-18); COOLANT_HEAT=auto builds today's default plant
   timed fit-residual phevcal fit-residual --dataset sample --model lstm --target both --name $PLANT \
-        --n-history 10 --seed 0 --dt-s 1.0 --json ;;
+        --n-history 10 --seed 0 --dt-s 1.0 --coolant-heat ${COOLANT_HEAT:-physics} --json ;;
 t5-train)
   timed train-rlecms$EP phevcal train-agent --plant $PLANT --strategy rl-ecms --cycle nedc --episodes $EP \
         --seeds 0,1,2 $TD $SEL --name hyb-rlecms$EP --json
