@@ -143,7 +143,7 @@ def keep_better(after: list[dict], refit_models: dict, parent_models: dict, coup
     validation tests of ``after`` (the diagnosed physics): coolant first (with the re-fitted fuel
     model), then fuel (with the coolant model kept). A re-fit of the same family and seed can be
     worse than the model it replaces -- a recurrent coolant model fitted open loop can drift in the
-    coupled plant (demo sample: 0.24 -> 0.50 degC on validation) -- and the test split decides
+    coupled plant (demo sample: 0.24 -> 0.54 degC on validation) -- and the test split decides
     nothing. Returns ``(models, record)``."""
     val = [t for t in after if t["split"] == "validation"]
     models = dict(refit_models)

@@ -64,14 +64,16 @@ def parent_heat_fuel(info: dict, ds, veh, dt_s: float, progress=None) -> dict | 
         return None
     from phevcal.diagnose.hybrid import load_models
     from phevcal.residual.coupled import hybrid_replay
-    from phevcal.residual.targets import prepare
+    from phevcal.residual.targets import stepped_log
 
     say = progress or (lambda m: None)
     say("[diagnose] the plant heats its coolant with its corrected fuel: running its hybrid on each log")
     models = load_models(info)
     out = {}
-    for t in prepare(ds, veh, dt_s=dt_s, effects=info["effects"], need_fuel=False):
-        out[t["id"]] = hybrid_replay(veh, t, models, dt_s=dt_s, effects=info["effects"])["fuel"]
+    for tid in ds.tests:  # the log at the plant step and its start, as targets.prepare makes them
+        logged, start = stepped_log(ds, tid, dt_s, need_fuel=False)
+        out[tid] = hybrid_replay(veh, {"logged": logged, "start": start}, models, dt_s=dt_s,
+                                 effects=info["effects"])["fuel"]
     return out
 
 

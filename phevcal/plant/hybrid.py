@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from phevcal.errors import PhevcalError
+from phevcal.residual.windows import feature_columns
 
 COOLANT_DYNAMIC = "coolant_dynamic_c"
 COOLANT_MODEL = "coolant_model_c"
@@ -88,7 +89,7 @@ class HybridPlant:
         self._checked = True
 
     def _features(self, out: dict, names, t_dyn, t_cor):
-        cols = [t_dyn if n == COOLANT_DYNAMIC else (t_cor if n == "coolant_temp_c" else out[n]) for n in names]
+        cols = feature_columns(out, names, t_dyn, t_cor)
         if self.batch is None:
             return np.array(cols, dtype=np.float64).reshape(1, -1)
         return np.stack(cols, axis=1).astype(np.float64, copy=False)

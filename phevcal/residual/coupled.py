@@ -32,6 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from phevcal.residual.fit import SPLITS, _records
+from phevcal.residual.windows import feature_columns
 
 THERMAL_PATHS = ["engine.thermal.mass_kg", "engine.thermal.radiator_ua_kw_per_k",
                  "engine.thermal.convection_ua_kw_per_k", "engine.thermal.exhaust_heat_frac",
@@ -40,9 +41,7 @@ COOLANT_HEAT = ("physics", "corrected", "auto")
 
 
 def _features(row: dict, names, t_dyn: float, t_cor: float) -> np.ndarray:
-    """One step's inputs (as HybridPlant._features): ``coolant_temp_c`` is the corrected coolant."""
-    return np.array([[t_cor if n == "coolant_temp_c" else (t_dyn if n == "coolant_dynamic_c" else row[n])
-                      for n in names]], dtype=np.float64)
+    return np.array([feature_columns(row, names, t_dyn, t_cor)], dtype=np.float64)
 
 
 def hybrid_replay(vehicle, test: dict, models: dict, *, dt_s: float = 1.0, effects=()) -> dict:
@@ -129,8 +128,6 @@ def fit_heated(ds, vehicle, effects, tests1: list[dict], res1: dict, fit_kwargs:
     ids = [t["id"] for t in tests1]
     tests2 = prepare(ds, veh2, dt_s=dt_s, split_map=split_map, tests=ids, progress=say, effects=effects,
                      heat_fuel=hf)
-    split_of = {t["id"]: t["split"] for t in tests1}
-    tests2 = [dict(t, split=split_of[t["id"]]) for t in tests2]
     say("pass 2: residual models on the heated physics")
     res2 = fit_residuals(tests2, **{**fit_kwargs, "progress": say})
     targets = [t for t in ("coolant", "fuel") if t in res2["models"]]

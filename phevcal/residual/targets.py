@@ -84,6 +84,20 @@ def start_conditions(ds, tid, frame) -> dict:
 REQUIRED = ("time_s", "veh_speed_mps", "eng_speed_rpm", "eng_torque_nm", "coolant_temp_c", "fuel_rate_gps")
 
 
+def stepped_log(ds, tid, dt_s: float, *, need_fuel: bool = True):
+    """A test's log at the plant step and its start conditions, after checking it carries the
+    channels a replay needs: ``(frame, start)``."""
+    raw = ds.frame(tid)
+    req = [c for c in REQUIRED if need_fuel or c != "fuel_rate_gps"]
+    miss = [c for c in req if c not in raw.columns or raw[c].isna().all()]
+    if miss:
+        raise PhevcalError(f"test '{tid}' lacks channel(s) {miss} needed for the residual targets",
+                           file=ds.path / ds.test(tid).get("file", tid), channel=miss[0],
+                           fix="ingest logs that carry them")
+    f = to_step(raw, dt_s)
+    return f, start_conditions(ds, tid, f)
+
+
 def prepare(ds, vehicle, *, dt_s: float = 1.0, split_map: dict | None = None, tests=None,
             need_fuel: bool = True, progress=None, effects=(), heat_fuel: dict | None = None,
             heat_fuel_total: dict | None = None) -> list[dict]:
@@ -97,17 +111,9 @@ def prepare(ds, vehicle, *, dt_s: float = 1.0, split_map: dict | None = None, te
     say = progress or (lambda m: None)
     out = []
     for tid in (tests or ds.tests):
-        raw = ds.frame(tid)
-        req = [c for c in REQUIRED if need_fuel or c != "fuel_rate_gps"]
-        miss = [c for c in req if c not in raw.columns or raw[c].isna().all()]
-        if miss:
-            raise PhevcalError(f"test '{tid}' lacks channel(s) {miss} needed for the residual targets",
-                               file=ds.path / ds.test(tid).get("file", tid), channel=miss[0],
-                               fix="ingest logs that carry them")
-        f = to_step(raw, dt_s)
+        f, st = stepped_log(ds, tid, dt_s, need_fuel=need_fuel)
         cyc = cycle_of(ds, tid)
         split = split_map.get(cyc or "", None)
-        st = start_conditions(ds, tid, f)
         say(f"replaying physics on {tid} ({cyc or 'unknown cycle'} -> {split or 'unused'})")
         sim = replay(vehicle, f, dt_s=dt_s, start=st, effects=effects,
                      heat_fuel=(heat_fuel or {}).get(tid), heat_fuel_total=(heat_fuel_total or {}).get(tid))

@@ -13,6 +13,13 @@ from __future__ import annotations
 import numpy as np
 
 
+def feature_columns(row: dict, names, t_dyn, t_cor) -> list:
+    """A residual model's inputs at one step, in order: ``coolant_dynamic_c`` is the physics coolant
+    T^cd, ``coolant_temp_c`` the corrected one, any other name a plant output channel (scalars or
+    arrays of a batch). The one rule for HybridPlant and ``residual.coupled.hybrid_replay``."""
+    return [t_dyn if n == "coolant_dynamic_c" else (t_cor if n == "coolant_temp_c" else row[n]) for n in names]
+
+
 def window_inputs(X: np.ndarray, y_prev_source: np.ndarray, n_history: int) -> np.ndarray:
     """Windows of shape (T, M, F+1) from features ``X`` (T, F) and residuals ``y`` (T,).
 
